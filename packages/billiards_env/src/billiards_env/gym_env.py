@@ -1,0 +1,129 @@
+"""Gymnasium view of the ego ball; the other balls follow scripted policies."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from .adapters import (
+    Renderer,
+    check_observation_type,
+    check_render,
+    ego_action_space,
+    observation_space,
+    observe,
+    reset_world,
+)
+from .config import BilliardsConfig, get_config
+from .physics import World
+from .policies import get_ball_policy
+
+
+class BilliardsEnv(gym.Env):
+    """The billiards world seen by the red ego ball (ball 0).
+
+    ## Action space
+
+    | preset | space | meaning |
+    |---|---|---|
+    | ``avoid-discrete`` | ``Discrete(9)`` | sets the ego velocity to ``0.6 * dir[k]``: stay, +x, +y, (+a,+a), -x, -y, (-a,-a), (-a,+a), (+a,-a), a = 1/sqrt(2) (STOVE) |
+    | ``avoid-continuous``, ``avoid-crowded`` | ``Box(-2, 2, (2,), float32)`` | acceleration: velocity += 0.5 * a per step, speed capped at 2 |
+    | ``billiards``, ``gravity``, ``multi-billiards`` | ``Box(-1, 1, (2,), float32)`` | the ego is an ordinary ball: velocity += 0.2 * a per step (0 = free motion) |
+
+    Out-of-range finite continuous actions are clipped; wrong shapes or
+    dtypes, NaN and inf raise ``InvalidActionError`` (a ``ValueError``) and
+    leave the world unchanged.
+
+    ## Observation space
+
+    ``"state"`` (default): ``Box((n, 4), float32)``, rows [x, y, vx, vy] of
+    every ball, ego first. ``"pixels"``: ``(image_size, image_size, 3)``
+    uint8, ego red. ``"both"``: a Dict of the two.
+
+    ## Reward
+
+    -1 for each step in which the ego touches another ball, else 0.
+    ``info["contacts"]`` is the number of balls touched in the step. The
+    collision rate of an episode is the fraction of its steps with reward -1.
+
+    ## Starting state
+
+    STOVE's distribution (centres uniform in the middle half of the box, no
+    overlap, total velocity norm 0.5); ``reset(options={"state": s})`` starts
+    from a given (n, 4) state.
+
+    ## Episode end
+
+    Never terminates. The registered ids truncate after 100 steps
+    (``max_episode_steps=100``, Gymnasium's ``TimeLimit``).
+
+    ## Arguments
+
+    | argument | default | meaning |
+    |---|---|---|
+    | ``preset`` | ``"avoid-continuous"`` | preset name or a ``BilliardsConfig`` |
+    | ``ball_policy`` | ``"passive"`` | other balls: ``"passive"`` (free motion), ``"random"`` or ``"chaser"`` (steer toward the ego) |
+    | ``observation_type`` | ``"state"`` | ``"state"``, ``"pixels"`` or ``"both"`` |
+    | ``image_size`` | 32 | side of pixel observations |
+    | ``render_mode`` | None | ``"human"`` or ``"rgb_array"`` |
+    | ``render_size`` | 256 | side of rendered frames |
+    | ``**overrides`` | | any ``BilliardsConfig`` field |
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        preset: str | BilliardsConfig = "avoid-continuous",
+        *,
+        ball_policy: str = "passive",
+        observation_type: str = "state",
+        image_size: int = 32,
+        render_mode: str | None = None,
+        render_size: int = 256,
+        **overrides: Any,
+    ) -> None:
+        self.config = get_config(preset, **overrides)
+        check_observation_type(observation_type, image_size)
+        check_render(render_mode, render_size, self.metadata["render_modes"])
+        self.ball_policy_name = ball_policy
+        self._ball_policy = get_ball_policy(ball_policy)
+        self._passive = ball_policy == "passive"
+        self.observation_type = observation_type
+        self.image_size = image_size
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.world = World(self.config)
+        self.observation_space = observation_space(self.config, observation_type, image_size)
+        self.action_space = ego_action_space(self.config)
+        self._needs_reset = True
+        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"], "Billiards")
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        reset_world(self.world, self.np_random, options)
+        self._needs_reset = False
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), {}
+
+    def step(self, action: Any):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        others = None if self._passive else self._ball_policy(self.world.get_state(), self.np_random)
+        contacts = self.world.step(action, others)
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), -1.0 if contacts else 0.0, False, False, {"contacts": contacts}
+
+    def _observe(self):
+        return observe(self.world.get_state(), self.config, self.observation_type, self.image_size)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+        return self._renderer.render()
+
+    def close(self) -> None:
+        self._renderer.close()

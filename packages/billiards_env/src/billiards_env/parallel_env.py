@@ -1,0 +1,213 @@
+"""PettingZoo ParallelEnv: every ball is an agent."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from .adapters import (
+    Renderer,
+    ball_action_space,
+    check_observation_type,
+    check_render,
+    ego_action_space,
+    observation_space,
+    observe,
+    reset_world,
+    state_space,
+)
+from .config import BilliardsConfig, get_config
+from .physics import World
+
+
+class BilliardsParallelEnv(ParallelEnv):
+    """Billiards world where every ball is a PettingZoo agent.
+
+    ## Agents
+
+    ``possible_agents = ["ego", "ball_1", ..., "ball_{n-1}"]``; ``"ego"`` is
+    ball 0, the red one. No agent is ever removed before the end of the
+    episode.
+
+    ## Action spaces
+
+    | agent | preset action mode | space | meaning |
+    |---|---|---|---|
+    | ``ego`` | ``discrete`` (avoid-discrete) | ``Discrete(9)`` | sets the ego velocity to ``0.6 * dir[k]``: stay, +x, +y, (+a,+a), -x, -y, (-a,-a), (-a,+a), (+a,-a), a = 1/sqrt(2) |
+    | ``ego`` | ``continuous`` (avoid-continuous, avoid-crowded) | ``Box(-2, 2, (2,), float32)`` | acceleration: velocity += 0.5 * a per step, speed capped at 2 |
+    | ``ego`` | ``none`` (billiards, gravity, multi-billiards) | ``Box(-1, 1, (2,), float32)`` | as ``ball_i`` |
+    | ``ball_i`` | all | ``Box(-1, 1, (2,), float32)`` | acceleration: velocity += 0.2 * a per step; while a != 0 the speed is capped at 0.6; a = 0 is free billiard motion |
+
+    Out-of-range finite continuous actions are clipped to the box. Wrong
+    shape or dtype, NaN or inf raise ``InvalidActionError`` (a ``ValueError``)
+    and leave the world unchanged. The controlled ego is kinematic: when it
+    touches a ball it stops for the rest of the step and the ball reflects as
+    off a static wall (STOVE's rule).
+
+    ## Observation spaces
+
+    Every agent observes the whole world (the same array, row i = ball i,
+    ego first):
+
+    | ``observation_type`` | space |
+    |---|---|
+    | ``"state"`` (default) | ``Box((n, 4), float32)``: rows [x, y, vx, vy]; x, y in [0, size], speeds <= ``max_speed`` |
+    | ``"pixels"`` | ``Box(0, 255, (image_size, image_size, 3), uint8)``, ego red |
+    | ``"both"`` | ``Dict(state=..., pixels=...)`` |
+
+    ``state()`` returns the float32 (n, 4) state (``state_space``).
+
+    ## Rewards
+
+    ``ego``: -1 for each step in which it touches any other ball, else 0.
+    ``ball_i``: +1 for each step in which it touches the ego (a pursuit
+    objective; the scripted ``chaser`` pursues it), else 0.
+    ``infos["ego"]["contacts"]`` is the number of balls the ego touched in the
+    step; ``infos["ball_i"]["touched_ego"]`` is a bool.
+
+    ## Starting state
+
+    Ball centres uniform in the middle half of the box without overlap;
+    velocities normal, rescaled so that the norm of all velocities together is
+    0.5 (STOVE). ``reset(options={"state": s})`` starts from a given (n, 4)
+    state instead.
+
+    ## Episode end
+
+    No termination. All agents are truncated after ``max_cycles`` steps
+    (default 100); stepping after that raises ``RuntimeError``.
+
+    ## Arguments
+
+    | argument | default | meaning |
+    |---|---|---|
+    | ``preset`` | ``"avoid-continuous"`` | preset name or a ``BilliardsConfig`` |
+    | ``observation_type`` | ``"state"`` | ``"state"``, ``"pixels"`` or ``"both"`` |
+    | ``image_size`` | 32 | side of pixel observations |
+    | ``render_mode`` | None | ``"human"`` (pygame window) or ``"rgb_array"`` |
+    | ``render_size`` | 256 | side of rendered frames |
+    | ``max_cycles`` | 100 | steps per episode |
+    | ``**overrides`` | | any ``BilliardsConfig`` field, e.g. ``substeps=20`` |
+    """
+
+    metadata = {
+        "name": "billiards_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        preset: str | BilliardsConfig = "avoid-continuous",
+        *,
+        observation_type: str = "state",
+        image_size: int = 32,
+        render_mode: str | None = None,
+        render_size: int = 256,
+        max_cycles: int = 100,
+        **overrides: Any,
+    ) -> None:
+        self.config = get_config(preset, **overrides)
+        check_observation_type(observation_type, image_size)
+        check_render(render_mode, render_size, self.metadata["render_modes"])
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
+        self.observation_type = observation_type
+        self.image_size = image_size
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.max_cycles = max_cycles
+        self.world = World(self.config)
+        n = self.config.n_balls
+        self.possible_agents = ["ego"] + [f"ball_{i}" for i in range(1, n)]
+        self.agents: list[str] = []
+        obs_space = observation_space(self.config, observation_type, image_size)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: ball_action_space() for a in self.possible_agents[1:]}
+        self.action_spaces["ego"] = ego_action_space(self.config)
+        self.state_space = state_space(self.config)
+        self.np_random, self.np_random_seed = seeding.np_random()
+        self.num_cycles = 0
+        self._reset_done = False
+        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"], "billiards_v0")
+
+    def observation_space(self, agent: str):
+        return self.observation_spaces[self._known(agent)]
+
+    def action_space(self, agent: str):
+        return self.action_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self.observation_spaces:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return agent
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None or not self._reset_done:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        reset_world(self.world, self.np_random, options)
+        self.agents = self.possible_agents[:]
+        self.num_cycles = 0
+        self._reset_done = True
+        obs = self._observations()
+        infos: dict[str, dict] = {a: {} for a in self.agents}
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self._reset_done:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError(f"the episode ended after {self.max_cycles} cycles; call reset()")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise KeyError(f"unknown agent(s) {unknown}; agents are {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise KeyError(f"missing action(s) for agent(s) {missing}")
+        others = [actions[a] for a in self.agents[1:]]
+        contacts = self.world.step(actions["ego"], others)  # validates before changing anything
+        touched = self.world.touched
+        self.num_cycles += 1
+        truncated = self.num_cycles >= self.max_cycles
+        rewards = {"ego": -1.0 if contacts else 0.0}
+        infos: dict[str, dict] = {"ego": {"contacts": contacts}}
+        for i, agent in enumerate(self.agents[1:], start=1):
+            rewards[agent] = 1.0 if i in touched else 0.0
+            infos[agent] = {"touched_ego": i in touched}
+        obs = self._observations()
+        terminations = {a: False for a in self.agents}
+        truncations = {a: truncated for a in self.agents}
+        if truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _observations(self) -> dict[str, Any]:
+        obs = observe(self.world.get_state(), self.config, self.observation_type, self.image_size)
+        # Every agent sees the same world; give each its own copy so that an
+        # agent's buffer can be changed without touching the others'.
+        return {a: _copy(obs) for a in self.agents}
+
+    def state(self) -> np.ndarray:
+        return self.world.get_state().astype(np.float32)
+
+    def render(self):
+        return self._renderer.render()
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+def _copy(obs: Any) -> Any:
+    if isinstance(obs, dict):
+        return {k: v.copy() for k, v in obs.items()}
+    return obs.copy()

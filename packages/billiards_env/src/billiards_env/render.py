@@ -1,0 +1,79 @@
+"""Frames of the world (numpy rasterizer) and the pygame window.
+
+Observation pixels, ``render_mode="rgb_array"`` and ``render_mode="human"``
+all come from :func:`draw`; the window only shows the array it returns, so
+the two render modes draw the same frame. Image row 0 is the top of the box
+(y up, x to the right); ball 0 (the ego) is red.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+#: Ball colours, ego first (cycled beyond 8 balls).
+COLORS = np.array(
+    [
+        [255, 0, 0],  # ego: red
+        [0, 200, 0],
+        [40, 90, 255],
+        [255, 215, 0],
+        [220, 0, 220],
+        [0, 210, 210],
+        [255, 140, 0],
+        [235, 235, 235],
+    ],
+    dtype=np.float32,
+)
+
+
+def ball_colors(n: int) -> np.ndarray:
+    return COLORS[np.arange(n) % len(COLORS)]
+
+
+def draw(positions: np.ndarray, radius: float, box_size: float, image_size: int = 32) -> np.ndarray:
+    """Rasterize balls at ``positions`` (n, 2) into a uint8 (H, W, 3) frame.
+
+    Edges are anti-aliased by pixel coverage; overlapping balls take the
+    brighter colour per channel. Black background.
+    """
+    pos = np.asarray(positions, dtype=np.float32)
+    n = pos.shape[0]
+    px = box_size / image_size
+    centres = (np.arange(image_size, dtype=np.float32) + 0.5) * px
+    dx = centres[None, None, :] - pos[:, 0, None, None]  # (n, 1, W)
+    dy = centres[::-1][None, :, None] - pos[:, 1, None, None]  # (n, H, 1), row 0 = top
+    dist = np.sqrt(dx * dx + dy * dy)
+    cover = np.clip((radius - dist) / px + 0.5, 0.0, 1.0)  # (n, H, W)
+    frame = (cover[..., None] * ball_colors(n)[:, None, None, :]).max(axis=0)
+    return (frame + 0.5).astype(np.uint8)
+
+
+class Viewer:
+    """A pygame window that shows frames from :func:`draw` (pygame-ce)."""
+
+    def __init__(self, window_size: int = 512, caption: str = "billiards") -> None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        import pygame  # imported lazily: only the human render mode needs it
+
+        self._pg = pygame
+        pygame.display.init()
+        self.window = pygame.display.set_mode((window_size, window_size))
+        pygame.display.set_caption(caption)
+        self.clock = pygame.time.Clock()
+        self.size = window_size
+
+    def show(self, frame: np.ndarray, fps: float) -> None:
+        pg = self._pg
+        pg.event.pump()
+        surface = pg.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2)))
+        if surface.get_size() != (self.size, self.size):
+            surface = pg.transform.scale(surface, (self.size, self.size))
+        self.window.blit(surface, (0, 0))
+        pg.display.flip()
+        if fps > 0:
+            self.clock.tick(fps)
+
+    def close(self) -> None:
+        self._pg.display.quit()
