@@ -7,10 +7,16 @@ Semantics (see DESIGN section 3):
   box ``[0, size]^2`` with thick static walls (no tunnelling).
 * One env step is one time unit, integrated with ``substeps`` pymunk steps.
 * A controlled ego (ball 0) is a kinematic body following STOVE's contact
-  rule: the moment it touches a ball, its velocity is set to zero for the rest
-  of the env step, so the ball reflects as off a static wall and the ego
-  transfers no momentum. The ego bounces off the walls (reflection is applied
-  within one substep of the wall).
+  rule: the ego touches ball j in a substep when their positions one substep
+  ahead overlap (STOVE's look-ahead test); the ball's velocity component along
+  the line of centres is then negated, as off a static wall, and the ego stops
+  for the rest of the env step. The ego transfers no momentum and never pushes
+  a ball. pymunk's own ego-ball response is switched off; ball-ball and
+  ball-wall contacts are pymunk's elastic ones. The ego bounces off the walls
+  (reflection is applied within one substep of the wall). This rule reproduces
+  STOVE's reward statistics; pymunk's physical response alone (a ball moving
+  away from the ego is left alone) gives the Monte-Carlo policy about -13.3
+  per 100 steps instead of STOVE's -16.6 .. -20.4.
 * Discrete ego action ``k`` in ``0..8`` SETS the ego velocity to
   ``action_force * DISCRETE_DIRECTIONS[k]``. Continuous ego action ``a`` in
   ``[-b, b]^2`` changes its velocity by ``ego_accel_scale * a`` at the start of
@@ -126,6 +132,9 @@ class World:
         self.shapes: list[pymunk.Circle] = []
         for i in range(self.n):
             if i == 0 and config.controlled:
+                # The ego's shape only triggers the contact callback, which checks the
+                # exact look-ahead contact itself; step() widens it by the most the ego
+                # and a ball can close in on each other in one substep.
                 body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             else:
                 body = pymunk.Body(config.mass, math.inf)
@@ -158,15 +167,36 @@ class World:
         return walls
 
     def _contact_handler(self, j: int):
-        controlled = self.config.controlled
-        ego = self.bodies[0]
         touched = self._touched
+        if not self.config.controlled:
+
+            def count_contact(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+                touched.add(j)
+
+            return count_contact
+
+        ego, ball, dt = self.bodies[0], self.bodies[j], self.dt
+        contact2 = (2 * self.radius) ** 2
 
         def pre_solve(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+            # STOVE's ego rule, done by hand (pymunk's own response is switched off):
+            # the ego touches ball j when their positions one substep ahead overlap;
+            # then the ball's velocity component along the line of centres is
+            # negated, as off a static wall, and the ego stops for the rest of the step.
+            arbiter.process_collision = False
+            (ex, ey), (evx, evy) = ego.position, ego.velocity
+            (bx, by), (bvx, bvy) = ball.position, ball.velocity
+            wx, wy = bx - ex, by - ey
+            px, py = wx + (bvx - evx) * dt, wy + (bvy - evy) * dt
+            if px * px + py * py >= contact2:
+                return
             touched.add(j)
-            if controlled:
-                # STOVE's rule: the ego stops, so the ball reflects as off a static wall.
-                ego.velocity = (0.0, 0.0)
+            norm = math.hypot(wx, wy)
+            if norm > 0.0:
+                wx, wy = wx / norm, wy / norm
+                vn = bvx * wx + bvy * wy
+                ball.velocity = (bvx - 2.0 * vn * wx, bvy - 2.0 * vn * wy)
+            ego.velocity = (0.0, 0.0)
 
         return pre_solve
 
@@ -282,6 +312,11 @@ class World:
         if accels is not None:
             for i in range(1, self.n):
                 _actuate(vel, i, accels[i - 1], cfg)
+        if cfg.controlled:
+            # Bound on the closing speed: the ego's speed plus the norm of all other
+            # velocities (collisions among balls and walls conserve that norm).
+            closing = math.hypot(vel[0, 0], vel[0, 1]) + math.sqrt(float((vel[1:] ** 2).sum()))
+            self.shapes[0].unsafe_set_radius(self.radius + 1.01 * closing * self.dt + 1e-9)
         self._load(state)
         self._touched.clear()
         self._integrate()

@@ -79,8 +79,11 @@ class PassiveEgo(EgoPolicy):
 
 
 class MonteCarloEgo(EgoPolicy):
-    """STOVE's Monte-Carlo action policy: keep the current action and switch to a
-    new uniform one with probability p per step, p ~ U(0.2, 0.3) per episode."""
+    """STOVE's Monte-Carlo action policy: the first action is uniform; after that
+    the policy keeps its action and switches with probability p per step, p ~
+    U(0.2, 0.3) drawn per episode. A discrete switch picks one of the 8 other
+    actions uniformly (as STOVE does); a continuous switch draws a new uniform
+    action."""
 
     def reset(self, rng):
         self.p = float(rng.uniform(0.2, 0.3))
@@ -88,7 +91,10 @@ class MonteCarloEgo(EgoPolicy):
 
     def __call__(self, state, rng):
         if rng.random() < self.p:
-            self.action = self.sample(rng)
+            if self.config.action_mode == "discrete":
+                self.action = (self.action + 1 + int(rng.integers(N_DISCRETE_ACTIONS - 1))) % N_DISCRETE_ACTIONS
+            else:
+                self.action = self.sample(rng)
         return self.action
 
 
