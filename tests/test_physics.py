@@ -19,14 +19,15 @@ def test_billiards_energy_is_conserved_over_10000_steps():
     w = World(get_config("billiards"))
     w.set_state(w.sample_initial_state(np.random.default_rng(7)))
     e0 = w.kinetic_energy()
-    contacts = 0
+    v0 = w.get_state()[:, 2:]
+    directions = set()
     for _ in range(10_000):
         w.step(np.zeros(2))
-        contacts += 1
+        directions.add(tuple(np.sign(w.get_state()[:, 2:]).ravel()))
     rel = abs(w.kinetic_energy() - e0) / e0
     assert rel < 1e-6, rel
-    # the balls really moved around and collided with walls: positions changed a lot
-    assert contacts == 10_000
+    # the balls really bounced: many velocity sign patterns were visited
+    assert len(directions) > 20 and not np.allclose(w.get_state()[:, 2:], v0)
 
 
 def test_multi_billiards_energy_is_conserved():
@@ -40,7 +41,7 @@ def test_multi_billiards_energy_is_conserved():
 
 @pytest.mark.parametrize(
     ("preset", "steps"),
-    [("avoid-crowded", 100_000), ("avoid-discrete", 20_000), ("multi-billiards", 20_000), ("gravity", 10_000)],
+    [("avoid-continuous", 100_000), ("avoid-crowded", 20_000), ("avoid-discrete", 20_000), ("multi-billiards", 20_000), ("gravity", 10_000)],
 )
 def test_extreme_random_actions_keep_balls_in_the_box(preset, steps):
     cfg = get_config(preset)

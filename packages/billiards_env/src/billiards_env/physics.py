@@ -92,6 +92,11 @@ def check_discrete_action(action: object, who: str = "ego") -> int:
 
 def check_vector_action(action: object, bound: float, who: str) -> np.ndarray:
     """Validate a 2-D real action; return it as float64, clipped to [-bound, bound]."""
+    if type(action) is np.ndarray and action.shape == (2,) and action.dtype.kind == "f":
+        # fast path for the common case (what agents and action_space.sample() return)
+        x, y = action.tolist()
+        if math.isfinite(x) and math.isfinite(y):
+            return np.array([min(max(x, -bound), bound), min(max(y, -bound), bound)])
     try:
         arr = np.asarray(action)
     except (TypeError, ValueError) as exc:  # ragged lists and the like

@@ -1,0 +1,83 @@
+"""Calibration of the world against STOVE's and the paper's reward statistics
+(DESIGN section 3): mean reward per 100-step episode of scripted ego policies."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import get_config
+from .physics import World
+from .policies import make_ego_policy
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    preset: str
+    policy: str
+    low: float
+    high: float
+    reference: str
+
+
+TARGETS = (
+    Target("monte-carlo, discrete", "avoid-discrete", "monte-carlo", -19.5, -14.5,
+           "paper Table 1: -17.28 / -16.38; STOVE's code: -16.6, -20.4"),
+    Target("random, discrete", "avoid-discrete", "random", -10.0, -5.5, "STOVE's code: -7.2, -9.0"),
+    Target("no-op, discrete", "avoid-discrete", "passive", -5.0, -3.0, "STOVE's code: -4.0"),
+    Target("random, continuous", "avoid-continuous", "random", -21.0, -16.5, "paper Table 1: -18.93 / -18.71"),
+)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    target: Target
+    mean: float
+    se: float
+    episodes: int
+
+    @property
+    def ok(self) -> bool:
+        return self.target.low <= self.mean <= self.target.high
+
+
+def episode_rewards(preset: str, policy: str, episodes: int, seed: int = 0, steps: int = 100) -> np.ndarray:
+    """Sum of rewards (-1 per contact step) of each seeded episode."""
+    cfg = get_config(preset)
+    world = World(cfg)
+    ego = make_ego_policy(policy, cfg)
+    totals = np.empty(episodes)
+    for e in range(episodes):
+        rng = np.random.default_rng([seed, e])
+        world.set_state(world.sample_initial_state(rng))
+        ego.reset(rng)
+        state = world.get_state()
+        total = 0
+        for _ in range(steps):
+            total -= world.step(ego(state, rng)) > 0
+            state = world.get_state()
+        totals[e] = total
+    return totals
+
+
+def measure(episodes: int = 200, seed: int = 0) -> list[Measurement]:
+    out = []
+    for target in TARGETS:
+        r = episode_rewards(target.preset, target.policy, episodes, seed)
+        out.append(Measurement(target, float(r.mean()), float(r.std(ddof=1) / np.sqrt(episodes)), episodes))
+    return out
+
+
+def format_table(results: list[Measurement]) -> str:
+    lines = [
+        "| policy, mode | mean reward / 100 steps | s.e. | target | ok | reference |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m in results:
+        t = m.target
+        lines.append(
+            f"| {t.name} | {m.mean:.2f} | {m.se:.2f} | {t.low} .. {t.high} | {'yes' if m.ok else 'NO'} | {t.reference} |"
+        )
+    return "\n".join(lines)
