@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= reports/env-demo
 
-.PHONY: demo test lint bench calibrate clean
+.PHONY: demo test test-slow bench calibrate data clean
 
 $(STAMP): pyproject.toml packages/billiards_env/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +21,16 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	SDL_VIDEODRIVER=dummy $(PY) -m pytest
 
+test-slow: $(STAMP)
+	SDL_VIDEODRIVER=dummy $(PY) -m pytest -m slow
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_datasets.py
+
+data: $(STAMP)
+	$(VENV)/bin/billiards-env generate --preset avoid-discrete --out data/avoid-discrete
+	$(VENV)/bin/billiards-env generate --preset avoid-continuous --out data/avoid-continuous
 
 calibrate: $(STAMP)
 	$(PY) benchmarks/calibration.py

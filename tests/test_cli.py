@@ -33,3 +33,53 @@ def test_help_lists_commands(capsys):
         main(["--help"])
     assert exc.value.code == 0
     assert "demo" in capsys.readouterr().out
+
+
+def test_generate_info_record(tmp_path, capsys):
+    out = tmp_path / "data"
+    args = ["generate", "--preset", "avoid-discrete", "--train", "6", "--test", "3", "--length", "10",
+            "--workers", "1", "--out", str(out), "-q"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "ego policy monte-carlo" in printed  # the default for discrete presets
+    assert "| train | 6 | Discrete(9), one-hot |" in printed and "| test | 3 |" in printed
+    assert (out / "train.npz").is_file() and (out / "test.npz").is_file()
+
+    assert main(["info", str(out / "train.npz")]) == 0
+    info = capsys.readouterr().out
+    assert "6 sequences x 10 steps" in info and "images" in info and "(6, 10, 32, 32, 3)" in info
+
+    gif = tmp_path / "seq.gif"
+    assert main(["record", "--data", str(out / "test.npz"), "--index", "2", "--out", str(gif)]) == 0
+    assert iio.imread(gif, index=None).shape[0] == 11  # initial state + 10 steps
+    live = tmp_path / "live.gif"
+    assert main(["record", "--preset", "avoid-continuous", "--out", str(live)]) == 0
+    assert iio.imread(live, index=None).shape[0] == 101
+
+
+def test_record_mp4(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    mp4 = tmp_path / "live.mp4"
+    assert main(["record", "--preset", "avoid-discrete", "--out", str(mp4), "--size", "64"]) == 0
+    assert mp4.stat().st_size > 1000
+
+
+def test_generate_without_images_and_continuous_default_policy(tmp_path, capsys):
+    out = tmp_path / "cont"
+    assert main(["generate", "--preset", "avoid-continuous", "--train", "4", "--test", "0", "--length", "5",
+                 "--no-images", "--workers", "2", "--out", str(out), "-q"]) == 0
+    assert "ego policy random" in capsys.readouterr().out
+    assert not (out / "test.npz").exists()
+    assert main(["info", str(out / "train.npz")]) == 0
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines() if line.startswith("  ")]
+    assert listed == ["states", "actions", "rewards", "dones", "initial_states"]
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a zip")
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("billiards-env: error:") and err.count("\n") == 1
+    assert main(["record", "--preset", "avoid-discrete", "--out", str(tmp_path / "x.avi")]) == 2
+    assert ".gif or .mp4" in capsys.readouterr().err

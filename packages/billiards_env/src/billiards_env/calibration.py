@@ -5,12 +5,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from .config import get_config
-from .physics import World
-from .policies import make_ego_policy
-
 
 @dataclass(frozen=True)
 class Target:
@@ -43,30 +37,14 @@ class Measurement:
         return self.target.low <= self.mean <= self.target.high
 
 
-def episode_rewards(preset: str, policy: str, episodes: int, seed: int = 0, steps: int = 100) -> np.ndarray:
-    """Sum of rewards (-1 per contact step) of each seeded episode."""
-    cfg = get_config(preset)
-    world = World(cfg)
-    ego = make_ego_policy(policy, cfg)
-    totals = np.empty(episodes)
-    for e in range(episodes):
-        rng = np.random.default_rng([seed, e])
-        world.set_state(world.sample_initial_state(rng))
-        ego.reset(rng)
-        state = world.get_state()
-        total = 0
-        for _ in range(steps):
-            total -= world.step(ego(state, rng)) > 0
-            state = world.get_state()
-        totals[e] = total
-    return totals
+def measure(episodes: int = 200, seed: int = 0, workers: int = 1) -> list[Measurement]:
+    """Mean reward per 100-step episode of each target's policy (seeded, no images)."""
+    from .datasets import generate
 
-
-def measure(episodes: int = 200, seed: int = 0) -> list[Measurement]:
     out = []
     for target in TARGETS:
-        r = episode_rewards(target.preset, target.policy, episodes, seed)
-        out.append(Measurement(target, float(r.mean()), float(r.std(ddof=1) / np.sqrt(episodes)), episodes))
+        row = generate(target.preset, target.policy, episodes, 100, seed=seed, images=False, workers=workers).table1_row()
+        out.append(Measurement(target, row["mean_reward"], row["se_reward"], episodes))
     return out
 
 

@@ -12,9 +12,12 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import PRESETS, InvalidConfigError
+from .config import PRESETS, InvalidConfigError, get_config
 from .gym_env import BilliardsEnv
 from .policies import BALL_POLICIES, EGO_POLICIES, make_ego_policy
+
+#: Default ego policy of each action mode for datasets (the paper's Table 1 datasets).
+DEFAULT_DATA_POLICY = {"discrete": "monte-carlo", "continuous": "random", "none": "passive"}
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -24,13 +27,29 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def write_gif(path: Path, frames: Sequence[np.ndarray], fps: float = 10) -> None:
-    """Write frames to a GIF atomically (imageio)."""
+    """Write frames to a GIF (or an MP4 when ``path`` ends in .mp4), atomically (imageio)."""
     import io
 
     import imageio.v3 as iio
 
+    path = Path(path)
+    frames = np.stack(frames)
+    if path.suffix.lower() == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise ValueError("MP4 needs imageio-ffmpeg: pip install 'billiards-env[video]' (or write a .gif)") from None
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")
+        try:
+            iio.imwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"video files end in .gif or .mp4, got {path.name!r}")
     buf = io.BytesIO()
-    iio.imwrite(buf, np.stack(frames), extension=".gif", duration=1000 / fps, loop=0)
+    iio.imwrite(buf, frames, extension=".gif", duration=1000 / fps, loop=0)
     _atomic_write_bytes(path, buf.getvalue())
 
 
@@ -92,6 +111,75 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    from . import datasets
+
+    cfg = get_config(args.preset)
+    policy = args.policy or DEFAULT_DATA_POLICY[cfg.action_mode]
+    out = Path(args.out)
+    rows = []
+    t0 = time.perf_counter()
+    for split, count in (("train", args.train), ("test", args.test)):
+        if count == 0:
+            continue
+        ds = datasets.generate(
+            args.preset, policy, count, args.length, seed=args.seed, split=split, images=not args.no_images,
+            image_size=args.image_size, ball_policy=args.ball_policy, workers=args.workers, progress=not args.quiet,
+        )
+        path = datasets.save(ds, out / f"{split}.npz")
+        rows.append((split, ds.table1_row(), path))
+    print(f"{args.preset}, ego policy {policy}, {args.length} steps per sequence ({time.perf_counter() - t0:.1f} s)")
+    print("| split | sequences | action space | action dtype | mean reward / sequence | s.e. | file |")
+    print("|---|---|---|---|---|---|---|")
+    for (split, row, path), count in zip(rows, [c for c in (args.train, args.test) if c]):
+        print(f"| {split} | {count} | {row['action_space']} | {row['action_dtype']} | {row['mean_reward']:.2f} "
+              f"| {row['se_reward']:.2f} | {path} |")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from . import datasets
+
+    ds = datasets.load(args.file, images=False)
+    meta = ds.metadata
+    with np.load(args.file, allow_pickle=False) as npz:
+        shapes = {k: (npz[k].shape, str(npz[k].dtype)) for k in npz.files if k != "metadata"}
+    row = ds.table1_row()
+    print(f"{args.file}: {ds.n_sequences} sequences x {ds.length} steps, split {meta['split']}")
+    print(f"preset {meta.get('preset')}, ego policy {meta['policy']}, balls {meta['ball_policy']}, seed {meta['seed']}")
+    for key, (shape, dtype) in shapes.items():
+        print(f"  {key:15s} {str(shape):28s} {dtype}")
+    print(f"action space {row['action_space']}; mean reward per sequence {row['mean_reward']:.2f} "
+          f"+- {row['se_reward']:.2f}; collision rate {-ds.rewards.mean():.4f}")
+    print(f"index convention: {meta['index_convention']}")
+    print(f"versions: {meta['versions']}")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from . import datasets
+    from .render import draw
+
+    out = Path(args.out)
+    if args.data:
+        ds = datasets.load(args.data, images=False)
+        if not 0 <= args.index < ds.n_sequences:
+            raise ValueError(f"--index must be in [0, {ds.n_sequences}), got {args.index}")
+        cfg = ds.config
+        states = ds.states[args.index]
+        if ds.initial_states is not None:
+            states = np.concatenate([ds.initial_states[args.index][None], states])
+        frames = list(draw(states[:, :2], cfg.radius, cfg.size, args.size))
+    else:
+        cfg = get_config(args.preset)
+        env = BilliardsEnv(args.preset, ball_policy=args.ball_policy, render_mode="rgb_array", render_size=args.size)
+        frames = []
+        run_episode(env, args.policy or DEFAULT_DATA_POLICY[cfg.action_mode], args.seed, frames)
+    write_gif(out, frames, fps=args.fps)
+    print(f"wrote {out} ({len(frames)} frames)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="billiards-env", description="pymunk billiards world for RL")
     parser.add_argument("--version", action="version", version=f"billiards-env {__version__}")
@@ -106,6 +194,39 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="reports/env-demo")
     demo.add_argument("-q", "--quiet", action="store_true")
     demo.set_defaults(func=cmd_demo)
+
+    gen = sub.add_parser("generate", help="generate train/test datasets (compressed .npz) for world models")
+    gen.add_argument("--preset", default="avoid-discrete", choices=sorted(PRESETS))
+    gen.add_argument("--policy", choices=sorted(EGO_POLICIES),
+                     help="ego policy (default: monte-carlo for discrete, random for continuous presets)")
+    gen.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
+    gen.add_argument("--train", type=_nonnegative_int, default=1000, help="train sequences (default 1000)")
+    gen.add_argument("--test", type=_nonnegative_int, default=300, help="test sequences (default 300)")
+    gen.add_argument("--length", type=_positive_int, default=100, help="steps per sequence (default 100)")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1))
+    gen.add_argument("--no-images", action="store_true", help="store states only")
+    gen.add_argument("--image-size", type=_positive_int, default=32)
+    gen.add_argument("--out", required=True, help="output directory (train.npz, test.npz)")
+    gen.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    gen.set_defaults(func=cmd_generate)
+
+    info = sub.add_parser("info", help="summarize a dataset file")
+    info.add_argument("file")
+    info.set_defaults(func=cmd_info)
+
+    rec = sub.add_parser("record", help="write a GIF (or MP4) of a stored sequence or of a live episode")
+    src = rec.add_mutually_exclusive_group()
+    src.add_argument("--data", help="dataset file to replay")
+    src.add_argument("--preset", default="avoid-discrete", choices=sorted(PRESETS), help="live episode preset")
+    rec.add_argument("--index", type=int, default=0, help="sequence index in --data")
+    rec.add_argument("--policy", choices=sorted(EGO_POLICIES), help="ego policy of a live episode")
+    rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--size", type=_positive_int, default=128, help="frame side in pixels")
+    rec.add_argument("--fps", type=float, default=10)
+    rec.add_argument("--out", required=True, help="output .gif or .mp4")
+    rec.set_defaults(func=cmd_record)
     return parser
 
 
@@ -116,12 +237,19 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (InvalidConfigError, ValueError, OSError) as exc:
+    except (InvalidConfigError, ValueError, OSError) as exc:  # DatasetError is a ValueError
         print(f"billiards-env: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -33,21 +33,22 @@ def ball_colors(n: int) -> np.ndarray:
 
 
 def draw(positions: np.ndarray, radius: float, box_size: float, image_size: int = 32) -> np.ndarray:
-    """Rasterize balls at ``positions`` (n, 2) into a uint8 (H, W, 3) frame.
+    """Rasterize balls at ``positions`` (..., n, 2) into uint8 frames (..., H, W, 3).
 
-    Edges are anti-aliased by pixel coverage; overlapping balls take the
-    brighter colour per channel. Black background.
+    Leading dimensions are a batch (e.g. a whole sequence at once). Edges are
+    anti-aliased by pixel coverage; where balls overlap their colours add up
+    and saturate (as in STOVE's renderer). Black background.
     """
     pos = np.asarray(positions, dtype=np.float32)
-    n = pos.shape[0]
+    n = pos.shape[-2]
     px = box_size / image_size
     centres = (np.arange(image_size, dtype=np.float32) + 0.5) * px
-    dx = centres[None, None, :] - pos[:, 0, None, None]  # (n, 1, W)
-    dy = centres[::-1][None, :, None] - pos[:, 1, None, None]  # (n, H, 1), row 0 = top
-    dist = np.sqrt(dx * dx + dy * dy)
-    cover = np.clip((radius - dist) / px + 0.5, 0.0, 1.0)  # (n, H, W)
-    frame = (cover[..., None] * ball_colors(n)[:, None, None, :]).max(axis=0)
-    return (frame + 0.5).astype(np.uint8)
+    dx = centres[:, None] - pos[..., None, :, 0]  # (..., W, n)
+    dy = centres[::-1, None] - pos[..., None, :, 1]  # (..., H, n): row 0 is the top of the box
+    dist = np.sqrt(dx[..., None, :, :] ** 2 + dy[..., :, None, :] ** 2)  # (..., H, W, n)
+    cover = np.clip((radius - dist) * np.float32(1.0 / px) + np.float32(0.5), 0.0, 1.0)
+    frame = cover @ ball_colors(n)  # (..., H, W, 3)
+    return (np.minimum(frame, 255.0) + 0.5).astype(np.uint8)
 
 
 class Viewer:
