@@ -8,10 +8,10 @@ OUT    ?= reports/env-demo
 
 .PHONY: demo test test-slow bench calibrate data clean
 
-$(STAMP): pyproject.toml packages/billiards_env/pyproject.toml
+$(STAMP): pyproject.toml packages/billiards_env/pyproject.toml packages/gnn_agent/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e packages/billiards_env --group dev
+	$(PY) -m pip install -q -e packages/billiards_env -e packages/gnn_agent --group dev
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,0 +1,183 @@
+"""Action-conditioned GNN dynamics: a dense all-pairs interaction network.
+
+Nodes are balls. Node inputs: the normalized state [x, y, vx, vy], an ego
+flag, and the ego action (zeros on the other nodes). Edge inputs for the
+pair (i <- j): relative position, relative velocity, distance, the gap
+between the two surfaces and the closing speed. The first edge layer is
+factored, ``W_a x_i + W_b x_j + W_c e_ij``, so it costs O(n) node matmuls
+plus one small edge matmul instead of one on concatenated pair features.
+Messages are summed over senders; a node MLP predicts, normalized, each
+ball's velocity change and a correction to free flight of its position; a contact head turns each ego edge into a logit, and
+the per-step contact probability is the noisy-or over the other balls:
+``p = 1 - prod_j (1 - sigmoid(l_j))``. Nothing depends on the number of
+balls, so a model trained with 3 balls runs on 6.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from billiards_env import BilliardsConfig
+
+from .base import check_rollout_args
+
+NODE_STATE = 4
+EDGE_FEATURES = 7
+
+
+@dataclass
+class GNNConfig:
+    """Everything needed to rebuild a model (saved as JSON beside the weights)."""
+
+    env: dict[str, Any]
+    hidden: int = 128
+    action_dim: int = 2
+    vel_scale: float = 1.0
+    delta_mean: list[float] = field(default_factory=lambda: [0.0] * 4)
+    delta_std: list[float] = field(default_factory=lambda: [1.0] * 4)
+
+    @property
+    def env_config(self) -> BilliardsConfig:
+        return BilliardsConfig.from_dict(self.env)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GNNConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown GNN config field(s) {sorted(unknown)}")
+        return cls(**data)
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class InteractionNetwork(nn.Module):
+    """One round of dense message passing; predicts normalized deltas and contact logits."""
+
+    def __init__(self, config: GNNConfig) -> None:
+        super().__init__()
+        self.config = config
+        env = config.env_config
+        h = config.hidden
+        node_in = NODE_STATE + 1 + config.action_dim
+        self.node_in = node_in
+        self.w_recv = nn.Linear(node_in, h)
+        self.w_send = nn.Linear(node_in, h, bias=False)
+        self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)
+        self.edge_mlp = _mlp([h, h, h])
+        self.node_mlp = _mlp([node_in + h, h, h, NODE_STATE])
+        self.contact_mlp = _mlp([h, h, 1])
+        self.register_buffer("half_size", torch.tensor(env.size / 2))
+        self.register_buffer("ball_radius", torch.tensor(env.radius))
+        self.register_buffer("box_size", torch.tensor(env.size))
+        self.register_buffer("vel_scale", torch.tensor(config.vel_scale))
+        self.register_buffer("delta_mean", torch.tensor(config.delta_mean))
+        self.register_buffer("delta_std", torch.tensor(config.delta_std))
+        # continuous actions enter as a / bound in [-1, 1]; one-hot rows as they are
+        self.register_buffer("action_scale", torch.tensor(env.ego_action_bound if config.action_dim == 2 else 1.0))
+
+    # -------------------------------------------------------------- features
+    def features(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """state (B, n, 4) raw, action (B, A) -> node (B, n, F), edge (B, n, n, E) features."""
+        b, n, _ = state.shape
+        pos = (state[..., :2] - self.half_size) / self.half_size
+        vel = state[..., 2:] / self.vel_scale
+        ego = torch.zeros(b, n, 1, dtype=state.dtype, device=state.device)
+        ego[:, 0] = 1.0
+        act = torch.zeros(b, n, self.config.action_dim, dtype=state.dtype, device=state.device)
+        act[:, 0] = action / self.action_scale
+        nodes = torch.cat([pos, vel, ego, act], dim=-1)
+        rel_p = state[:, None, :, :2] - state[:, :, None, :2]  # (B, i, j, 2): j relative to i
+        rel_v = state[:, None, :, 2:] - state[:, :, None, 2:]
+        dist = torch.sqrt((rel_p**2).sum(-1, keepdim=True) + 1e-9)
+        gap = (dist - 2 * self.ball_radius) / self.ball_radius
+        closing = -(rel_p * rel_v).sum(-1, keepdim=True) / dist / self.vel_scale
+        edges = torch.cat([rel_p / self.half_size, rel_v / self.vel_scale, dist / self.half_size, gap, closing], dim=-1)
+        return nodes, edges
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
+        nodes, edges = self.features(state, action)
+        n = nodes.shape[1]
+        pre = self.w_recv(nodes)[:, :, None] + self.w_send(nodes)[:, None, :] + self.w_edge(edges)
+        msg = self.edge_mlp(torch.relu(pre))  # (B, i, j, H)
+        mask = 1.0 - torch.eye(n, dtype=msg.dtype, device=msg.device)
+        agg = (msg * mask[None, :, :, None]).sum(2)
+        delta = self.node_mlp(torch.cat([nodes, agg], dim=-1))
+        logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)  # edges ego <- j
+        return delta, logits
+
+    def step(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One env step: raw next state (B, n, 4) and log(1 - p_contact) (B,).
+
+        The network predicts the velocity change dv and a position correction
+        c: v' = v + dv and p' = p + v' + c, so that free flight (c = 0) is the
+        default and only contacts and walls need a correction.
+        """
+        delta, logits = self(state, action)
+        out = delta * self.delta_std + self.delta_mean
+        vel = state[..., 2:] + out[..., 2:]
+        pos = state[..., :2] + vel + out[..., :2]
+        pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
+        nxt = torch.cat([pos, vel], dim=-1)
+        log_no_contact = -nn.functional.softplus(logits).sum(-1)
+        return nxt, log_no_contact
+
+
+def contact_probability(log_no_contact: torch.Tensor) -> torch.Tensor:
+    return -torch.expm1(log_no_contact)
+
+
+def contact_bce(log_no_contact: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of the noisy-or contact probability (numerically stable)."""
+    log_p = torch.log(-torch.expm1(torch.clamp(log_no_contact, max=-1e-7)))
+    return -(target * log_p + (1 - target) * log_no_contact).mean()
+
+
+class GNNWorldModel:
+    """The :class:`~gnn_agent.models.WorldModel` interface around an :class:`InteractionNetwork`."""
+
+    any_n = True
+
+    def __init__(self, net: InteractionNetwork, device: str | torch.device = "cpu") -> None:
+        self.net = net.to(device).eval()
+        self.device = torch.device(device)
+        self.config = net.config.env_config
+
+    @property
+    def action_dim(self) -> int:
+        return self.net.config.action_dim
+
+    @torch.no_grad()
+    def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        states, actions = check_rollout_args(self, states, actions)
+        s = torch.as_tensor(states, dtype=torch.float32, device=self.device)
+        a = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        if self.net.config.action_dim == 2:  # the env clips out-of-range actions; so does the model
+            a = a.clamp(-self.config.ego_action_bound, self.config.ego_action_bound)
+        out, probs = [], []
+        for t in range(a.shape[1]):
+            s, log_nc = self.net.step(s, a[:, t])
+            out.append(s)
+            probs.append(contact_probability(log_nc))
+        return torch.stack(out, 1).double().cpu().numpy(), torch.stack(probs, 1).double().cpu().numpy()
+
+    def predict(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float]:
+        s, p = self.rollout(np.asarray(state)[None], np.asarray(action, dtype=np.float32)[None, None])
+        return s[0, 0], float(p[0, 0])

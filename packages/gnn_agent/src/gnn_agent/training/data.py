@@ -1,0 +1,64 @@
+"""Training windows from billiards_env datasets."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from billiards_env.datasets import Dataset
+
+
+class Windows:
+    """Sequences as tensors: ``seq`` (N, L+1, n, 4) states, ``actions`` (N, L, A)
+    and ``contacts`` (N, L), where ``actions[:, t]`` leads from ``seq[:, t]`` to
+    ``seq[:, t+1]`` and ``contacts[:, t]`` says whether the ego touched a ball then."""
+
+    def __init__(self, dataset: Dataset) -> None:
+        if dataset.initial_states is not None:
+            seq = np.concatenate([dataset.initial_states[:, None], dataset.states], axis=1)
+            actions, rewards = dataset.actions, dataset.rewards[..., 0]
+        else:  # e.g. imported from STOVE's layout: start at the first stored frame
+            seq, actions, rewards = dataset.states, dataset.actions[:, 1:], dataset.rewards[:, 1:, 0]
+        self.seq = torch.as_tensor(seq, dtype=torch.float32)
+        self.actions = torch.as_tensor(actions, dtype=torch.float32)
+        self.contacts = torch.as_tensor(rewards < 0, dtype=torch.float32)
+        self.config = dataset.config
+
+    @property
+    def n_sequences(self) -> int:
+        return self.seq.shape[0]
+
+    @property
+    def length(self) -> int:
+        return self.actions.shape[1]
+
+    def stats(self) -> dict[str, object]:
+        """Velocity scale and mean/std of the network's targets: the position
+        correction to free flight, p' - p - v', and the velocity change v' - v."""
+        vel = self.seq[..., 2:]
+        nxt, cur = self.seq[:, 1:], self.seq[:, :-1]
+        correction = nxt[..., :2] - cur[..., :2] - nxt[..., 2:]
+        delta = torch.cat([correction, nxt[..., 2:] - cur[..., 2:]], dim=-1).reshape(-1, 4)
+        std = delta.std(0).clamp_min(1e-3)
+        return {
+            "vel_scale": float(vel.std().clamp_min(1e-3)),
+            "delta_mean": delta.mean(0).tolist(),
+            "delta_std": std.tolist(),
+        }
+
+    def index(self, count: int, horizon: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        if horizon > self.length:
+            raise ValueError(f"rollout of {horizon} steps needs sequences that long; these have {self.length}")
+        seqs = torch.randint(0, self.n_sequences, (count,), generator=generator)
+        starts = torch.randint(0, self.length - horizon + 1, (count,), generator=generator)
+        return seqs, starts
+
+    def gather(self, seqs: torch.Tensor, starts: torch.Tensor, horizon: int):
+        """-> start states (B, n, 4), actions (B, K, A), targets (B, K, n, 4), contacts (B, K)."""
+        offs = starts[:, None] + torch.arange(horizon)[None]
+        s0 = self.seq[seqs, starts]
+        targets = self.seq[seqs[:, None], offs + 1]
+        return s0, self.actions[seqs[:, None], offs], targets, self.contacts[seqs[:, None], offs]
+
+    def sample(self, count: int, horizon: int, generator: torch.Generator):
+        return self.gather(*self.index(count, horizon, generator), horizon)

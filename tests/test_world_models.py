@@ -1,0 +1,204 @@
+"""World models: the interface, the true simulator, the GNN, training and checkpoints."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from billiards_env import BilliardsEnv, datasets, get_config
+from gnn_agent import SimulatorModel, WorldModel, load_model
+from gnn_agent.models import GNNConfig, GNNWorldModel, InteractionNetwork, one_hot
+from gnn_agent.training import CheckpointError, TrainConfig, Windows, constant_velocity, evaluate, train
+from gnn_agent.training.checkpoint import load_network, save_checkpoint
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    for split, n in (("train", 60), ("test", 20)):
+        ds = datasets.generate("avoid-continuous", "random", n, 30, seed=1, split=split, images=False)
+        datasets.save(ds, root / f"{split}.npz")
+    return root
+
+
+def small_net(preset="avoid-continuous", hidden=32, seed=0):
+    torch.manual_seed(seed)
+    cfg = get_config(preset)
+    return InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=hidden, action_dim=9 if preset == "avoid-discrete" else 2))
+
+
+def random_states(n_balls, b, seed=0):
+    world = SimulatorModel(get_config("avoid-crowded" if n_balls == 6 else "avoid-continuous")).worlds[0]
+    rng = np.random.default_rng(seed)
+    return np.stack([world.sample_initial_state(rng) for _ in range(b)])
+
+
+def test_both_models_follow_the_interface():
+    gnn = GNNWorldModel(small_net())
+    sim = SimulatorModel("avoid-continuous")
+    for model in (gnn, sim):
+        assert isinstance(model, WorldModel)
+        states = random_states(3, 5)
+        actions = np.random.default_rng(0).uniform(-2, 2, size=(5, 7, 2))
+        pred, p = model.rollout(states, actions)
+        assert pred.shape == (5, 7, 3, 4) and p.shape == (5, 7)
+        assert np.isfinite(pred).all() and ((p >= 0) & (p <= 1)).all()
+        one, p1 = model.predict(states[0], actions[0, 0])
+        assert one.shape == (3, 4) and 0 <= p1 <= 1
+        with pytest.raises(ValueError, match="actions must have shape"):
+            model.rollout(states, actions[:, :, :1])
+        with pytest.raises(ValueError, match="finite"):
+            model.rollout(states * np.nan, actions)
+
+
+def test_gnn_batching_matches_one_by_one():
+    model = GNNWorldModel(small_net())
+    states = random_states(3, 6)
+    actions = np.random.default_rng(1).uniform(-2, 2, size=(6, 5, 2))
+    batched, pb = model.rollout(states, actions)
+    for i in range(6):
+        single, ps = model.rollout(states[i : i + 1], actions[i : i + 1])
+        np.testing.assert_allclose(single[0], batched[i], atol=1e-5)
+        np.testing.assert_allclose(ps[0], pb[i], atol=1e-6)
+
+
+def test_gnn_is_permutation_equivariant_over_the_other_balls():
+    model = GNNWorldModel(small_net(preset="avoid-crowded"))
+    states = random_states(6, 4)
+    actions = np.random.default_rng(2).uniform(-2, 2, size=(4, 3, 2))
+    perm = np.array([0, 3, 1, 5, 2, 4])  # the ego stays first
+    pred, p = model.rollout(states, actions)
+    pred_perm, p_perm = model.rollout(states[:, perm], actions)
+    np.testing.assert_allclose(pred_perm, pred[:, :, perm], atol=1e-4)
+    np.testing.assert_allclose(p_perm, p, atol=1e-6)
+
+
+def test_a_three_ball_model_runs_on_six_balls():
+    model = GNNWorldModel(small_net())
+    pred, p = model.rollout(random_states(6, 2), np.zeros((2, 4, 2)))
+    assert pred.shape == (2, 4, 6, 4) and p.shape == (2, 4)
+
+
+def test_discrete_actions_as_one_hot():
+    model = GNNWorldModel(small_net("avoid-discrete"))
+    actions = one_hot(np.array([[1, 2, 3], [0, 0, 8]]))
+    pred, _ = model.rollout(random_states(3, 2), actions)
+    assert pred.shape == (2, 3, 3, 4)
+    np.testing.assert_array_equal(one_hot(np.array([2]))[0], np.eye(9, dtype=np.float32)[2])
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete", "avoid-crowded"])
+def test_simulator_model_matches_env_step_exactly(preset):
+    cfg = get_config(preset)
+    env = BilliardsEnv(preset)
+    env.reset(seed=4)
+    env.action_space.seed(4)
+    start = env.world.get_state()
+    raw = [env.action_space.sample() for _ in range(30)]
+    rewards, states = [], []
+    for a in raw:
+        obs, r, *_ = env.step(a)
+        rewards.append(r)
+        states.append(env.world.get_state())
+    actions = one_hot(np.array(raw)) if cfg.action_mode == "discrete" else np.array(raw, dtype=np.float32)
+    pred, contact = SimulatorModel(cfg).rollout(start[None], actions[None])
+    assert np.array_equal(pred[0], np.array(states))
+    assert np.array_equal(-contact[0], np.array(rewards))
+
+
+def test_constant_velocity_baseline_bounces_off_walls():
+    cfg = get_config("avoid-continuous")
+    s0 = torch.tensor([[[8.5, 5.0, 1.0, 0.0], [5.0, 5.0, 0.0, 0.0], [2.0, 2.0, -0.5, -0.5]]])
+    out = constant_velocity(s0, 3, cfg)
+    np.testing.assert_allclose(out[0, 0, 0].numpy(), [8.5, 5.0, -1.0, 0.0])  # 9.5 -> reflected at 9: 8.5
+    np.testing.assert_allclose(out[0, 1, 0].numpy(), [7.5, 5.0, -1.0, 0.0])
+    np.testing.assert_allclose(out[0, 0, 2].numpy(), [1.5, 1.5, -0.5, -0.5])
+    np.testing.assert_allclose(out[0, 2, 2].numpy(), [1.5, 1.5, 0.5, 0.5])  # 0.5 -> reflected at 1: 1.5
+    np.testing.assert_allclose(out[0, 2, 1].numpy(), [5.0, 5.0, 0.0, 0.0])
+
+
+def test_short_training_beats_the_constant_velocity_baseline(tiny_data, tmp_path):
+    cfg = TrainConfig(epochs=3, steps_per_epoch=100, batch_size=64, rollout=2, hidden=48, lr=3e-3, eval_windows=300)
+    result = train(tiny_data, tmp_path / "run", cfg, progress=False, gifs=1, log=lambda s: None)
+    assert result["rmse_1"] < result["cv_rmse_1"], result
+    assert result["rmse_10"] < result["cv_rmse_10"], result
+    assert result["coll_auc"] > 0.8
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,split,step,lr,loss,pos_err,vel_err,coll_bce,coll_auc,rmse_1")
+    assert len(rows) == 1 + 2 * 3  # train and test rows for each epoch
+    for name in ("best.json", "best.safetensors", "last.json", "last.optim.safetensors", "curves.png", "rollout_0.gif"):
+        assert (tmp_path / "run" / name).is_file(), name
+
+
+def test_checkpoint_round_trip_is_bit_identical(tmp_path):
+    net = small_net()
+    save_checkpoint(tmp_path, "m", net)
+    loaded, meta = load_network(tmp_path / "m.json")
+    assert meta["model"] == net.config.to_dict()
+    a = GNNWorldModel(net).rollout(random_states(3, 3), np.ones((3, 6, 2), np.float32))
+    b = load_model(tmp_path / "m.json").rollout(random_states(3, 3), np.ones((3, 6, 2), np.float32))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert not (tmp_path / "m.safetensors").read_bytes().startswith(b"\x80")  # not a pickle
+
+
+def test_corrupted_checkpoints_give_clear_errors(tmp_path):
+    save_checkpoint(tmp_path, "m", small_net())
+    weights = tmp_path / "m.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="does not match its checkpoint config"):
+        load_network(tmp_path / "m.json")
+    weights.write_bytes(bytes(data[:100]))
+    with pytest.raises(CheckpointError, match="does not match"):
+        load_network(tmp_path / "m.json")
+    (tmp_path / "m.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_network(tmp_path / "m.json")
+    (tmp_path / "m.json").write_text(json.dumps({"format": "something"}))
+    with pytest.raises(CheckpointError, match="not a gnn-agent checkpoint"):
+        load_network(tmp_path / "m.json")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_network(tmp_path / "absent.json")
+
+
+def test_interrupt_leaves_a_checkpoint_and_resume_continues_exactly(tiny_data, tmp_path):
+    cfg = TrainConfig(epochs=2, steps_per_epoch=15, batch_size=32, rollout=2, hidden=32, eval_windows=100, noise=0.1)
+    quiet = {"progress": False, "gifs": 0, "log": lambda s: None}
+    straight = train(tiny_data, tmp_path / "a", cfg, **quiet)
+
+    def interrupt_at_20(step):
+        if step == 20:
+            raise KeyboardInterrupt
+
+    stopped = train(tiny_data, tmp_path / "b", cfg, on_step=interrupt_at_20, **quiet)
+    assert stopped["interrupted"] and stopped["global_step"] == 20
+    usable = load_model(tmp_path / "b" / "last.json")  # Ctrl-C left a usable checkpoint
+    assert usable.rollout(random_states(3, 1), np.zeros((1, 2, 2)))[0].shape == (1, 2, 3, 4)
+    resumed = train(tiny_data, tmp_path / "b", cfg, resume=True, **quiet)
+    assert resumed["global_step"] == 30 and not resumed["interrupted"]
+    a, _ = load_network(tmp_path / "a" / "last.json")
+    b, _ = load_network(tmp_path / "b" / "last.json")
+    for (name, ta), tb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(ta, tb), name
+    assert resumed["loss"] == straight["loss"]
+    rows = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 2  # the interrupted epoch was not logged twice
+
+
+def test_windows_follow_the_dataset_index_convention(tiny_data):
+    ds = datasets.load(tiny_data / "train.npz")
+    w = Windows(ds)
+    s0, actions, targets, contacts = w.gather(torch.tensor([3]), torch.tensor([0]), 2)
+    np.testing.assert_array_equal(s0[0].numpy(), ds.initial_states[3].astype(np.float32))
+    np.testing.assert_array_equal(targets[0, 1].numpy(), ds.states[3, 1].astype(np.float32))
+    np.testing.assert_array_equal(actions[0, 0].numpy(), ds.actions[3, 0])
+    assert contacts[0, 0].item() == float(ds.rewards[3, 0, 0] < 0)
+
+
+def test_evaluate_reports_the_figures(tiny_data):
+    m = evaluate(small_net(), Windows(datasets.load(tiny_data / "test.npz")), count=50)
+    for key in ("loss", "pos_err", "vel_err", "coll_bce", "coll_auc", "rmse_1", "rmse_5", "rmse_10", "rmse_20",
+                "cv_rmse_10", "rmse_10_ego", "rmse_10_others"):
+        assert np.isfinite(m[key]), key
