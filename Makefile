@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= reports/env-demo
 
-.PHONY: demo test test-slow bench calibrate data clean
+.PHONY: demo test test-slow bench calibrate data pretrained clean
 
 $(STAMP): pyproject.toml packages/billiards_env/pyproject.toml packages/gnn_agent/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,17 @@ data: $(STAMP)
 
 calibrate: $(STAMP)
 	$(PY) benchmarks/calibration.py
+
+# The pretrained models shipped in the gnn-agent wheel: the default datasets without
+# images, 10 minutes of training each (both at once on 2 cores), best test checkpoint.
+pretrained: $(STAMP)
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/billiards-env generate --preset $$p --no-images --out data/$$p-states -q; done
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/gnn-agent train --data data/$$p-states --out runs/pretrained-$$p --epochs 40 \
+	    --steps-per-epoch 600 --batch-size 256 --rollout 1 --max-minutes 10 --threads 1 -q & done; wait
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/gnn-agent export --run runs/pretrained-$$p --name $$p; done
 
 clean:
 	rm -rf $(VENV) reports .pytest_cache

@@ -40,3 +40,13 @@ def test_wheel_installs_into_a_fresh_venv(tmp_path):
     assert out.stdout.startswith("ok 0.1.0")
     help_text = run(str(env_dir / "bin" / "billiards-env"), "--help").stdout
     assert "usage: billiards-env" in help_text and "demo" in help_text
+
+
+def test_gnn_agent_wheel_ships_the_pretrained_models(tmp_path):
+    run(sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT / "packages/gnn_agent"))
+    (wheel,) = tmp_path.glob("gnn_agent-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for preset in ("avoid-continuous", "avoid-discrete"):
+        assert f"gnn_agent/pretrained/{preset}.safetensors" in names
+        assert f"gnn_agent/pretrained/{preset}.json" in names
+    assert not any(n.endswith(".optim.safetensors") for n in names)

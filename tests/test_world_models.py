@@ -202,3 +202,19 @@ def test_evaluate_reports_the_figures(tiny_data):
     for key in ("loss", "pos_err", "vel_err", "coll_bce", "coll_auc", "rmse_1", "rmse_5", "rmse_10", "rmse_20",
                 "cv_rmse_10", "rmse_10_ego", "rmse_10_others"):
         assert np.isfinite(m[key]), key
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
+def test_pretrained_models_load_and_predict(preset):
+    import gnn_agent
+
+    model = gnn_agent.load_pretrained(preset)
+    assert model.config == get_config(preset)
+    dim = 9 if preset == "avoid-discrete" else 2
+    actions = one_hot(np.zeros((2, 5), int)) if dim == 9 else np.zeros((2, 5, 2), np.float32)
+    pred, p = model.rollout(random_states(3, 2), actions)
+    assert pred.shape == (2, 5, 3, 4) and np.isfinite(pred).all()
+    size = sum(f.stat().st_size for f in gnn_agent.pretrained_path(preset).parent.glob(f"{preset}.*"))
+    assert size < 1_000_000
+    with pytest.raises(ValueError, match="no pretrained model"):
+        gnn_agent.load_pretrained("gravity")

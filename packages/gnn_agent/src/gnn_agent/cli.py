@@ -64,6 +64,76 @@ def cmd_evaluate_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    """Copy a run's best weights (no optimizer state) under a name, by default into the package."""
+    from .training.checkpoint import load_network, save_checkpoint
+
+    run = Path(args.run)
+    src = run / "best.json" if run.is_dir() else run
+    net, meta = load_network(src)
+    into = Path(args.into) if args.into else Path(__file__).parent / "pretrained"
+    state = {"source": str(src), "train_config": meta["state"].get("train_config"),
+             "global_step": meta["state"].get("global_step"), "train_seconds": meta["state"].get("train_seconds")}
+    path = save_checkpoint(into, args.name, net, None, state)
+    size = sum(p.stat().st_size for p in into.glob(f"{args.name}.*"))
+    print(f"exported {src} -> {path} ({size / 1024:.0f} KB)")
+    return 0
+
+
+POLICIES = ("gnn-mpc", "gt-mpc", "random")
+
+
+def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
+    from billiards_env import get_config
+    from billiards_env.adapters import ego_action_space
+
+    from . import SimulatorModel, load_model, pretrained_path
+    from .policies import MPCPolicy, RandomPolicy
+
+    if name == "random":
+        return RandomPolicy(ego_action_space(get_config(preset)), seed=args.seed)
+    if name == "gt-mpc":
+        model = SimulatorModel(preset)
+    else:
+        source = args.model or preset
+        model = load_model(pretrained_path(source) if source in PRETRAINED else source)
+        if model.config.action_mode != get_config(preset).action_mode:
+            raise ValueError(f"model {source} was trained for {model.config.action_mode} actions, "
+                             f"preset {preset} has {get_config(preset).action_mode}")
+    kwargs = {"horizon": horizon}
+    if args.planner == "cem":
+        kwargs.update(population=args.population, elites=args.elites, iterations=args.iterations)
+    return MPCPolicy(model, args.planner, seed=args.seed, **kwargs)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import run_episodes, write_report
+
+    methods = [m.strip() for m in args.policy.split(",")]
+    unknown = [m for m in methods if m not in POLICIES]
+    if unknown:
+        raise ValueError(f"unknown policy {unknown}; choose from {list(POLICIES)}")
+    horizons = [int(h) for h in args.horizons.split(",")]
+    if any(h < 1 for h in horizons):
+        raise ValueError("horizons must be positive")
+    results = []
+    for method in methods:
+        for h in ([None] if method == "random" else horizons):
+            policy = make_policy(method, args.preset, h or 1, args)
+            res = run_episodes(policy, args.preset, args.episodes, args.seed, batch=args.batch,
+                               ball_policy=args.ball_policy, record=not args.no_gifs, method=method, horizon=h)
+            r = res.row
+            if not args.quiet:
+                print(f"{method:8s} H={h if h else '-':>3} collision rate {r['collision_rate']:.4f} +- {r['se']:.4f} "
+                      f"latency {r['latency_median_ms']:.1f} ms (p95 {r['latency_p95_ms']:.1f}), "
+                      f"{r['decisions_per_s']:.0f} decisions/s with K={r['batch']}")
+            results.append(res)
+    title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
+    md = write_report(results, args.out, title)
+    print(f"report: {md}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnn-agent", description="GNN world models and planners for billiards-env")
     parser.add_argument("--version", action="version", version=f"gnn-agent {__version__}")
@@ -97,6 +167,30 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--windows", type=_positive_int, default=3000)
     ev.add_argument("--seed", type=int, default=0)
     ev.set_defaults(func=cmd_evaluate_model)
+
+    ev2 = sub.add_parser("evaluate", help="collision rate and latency of policies; writes table, CSV, plot, GIFs")
+    ev2.add_argument("--policy", default="gnn-mpc,gt-mpc,random", help=f"comma-separated, from {list(POLICIES)}")
+    ev2.add_argument("--preset", default="avoid-continuous")
+    ev2.add_argument("--ball-policy", default="passive", choices=["passive", "random", "chaser"])
+    ev2.add_argument("--episodes", type=_positive_int, default=100)
+    ev2.add_argument("--horizons", default="10", help="comma-separated planning horizons, e.g. 10,20,50")
+    ev2.add_argument("--planner", default="cem", choices=["cem", "mcts"])
+    ev2.add_argument("--population", type=_positive_int, default=64)
+    ev2.add_argument("--elites", type=_positive_int, default=8)
+    ev2.add_argument("--iterations", type=_positive_int, default=3)
+    ev2.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
+    ev2.add_argument("--batch", type=_positive_int, default=10, help="environments planned side by side (K)")
+    ev2.add_argument("--seed", type=int, default=0)
+    ev2.add_argument("--out", default="reports/evaluate")
+    ev2.add_argument("--no-gifs", action="store_true")
+    ev2.add_argument("-q", "--quiet", action="store_true")
+    ev2.set_defaults(func=cmd_evaluate)
+
+    ex = sub.add_parser("export", help="store a run's best weights as a named model (default: the pretrained set)")
+    ex.add_argument("--run", required=True, help="run directory or checkpoint .json")
+    ex.add_argument("--name", required=True, help="e.g. avoid-continuous")
+    ex.add_argument("--into", help="target directory (default: gnn_agent/pretrained in the source tree)")
+    ex.set_defaults(func=cmd_export)
     return parser
 
 

@@ -39,8 +39,9 @@ class GNNConfig:
     hidden: int = 128
     action_dim: int = 2
     vel_scale: float = 1.0
-    delta_mean: list[float] = field(default_factory=lambda: [0.0] * 4)
-    delta_std: list[float] = field(default_factory=lambda: [1.0] * 4)
+    #: mean and std of the network targets, row 0 for the ego, row 1 for the other balls
+    delta_mean: list[list[float]] = field(default_factory=lambda: [[0.0] * 4, [0.0] * 4])
+    delta_std: list[list[float]] = field(default_factory=lambda: [[1.0] * 4, [1.0] * 4])
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -123,6 +124,13 @@ class InteractionNetwork(nn.Module):
         logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)  # edges ego <- j
         return delta, logits
 
+    def node_std(self, n: int) -> torch.Tensor:
+        """(n, 4) std of the targets of each node: the ego's row, then the others'."""
+        return torch.cat([self.delta_std[:1], self.delta_std[1:].expand(n - 1, 4)])
+
+    def node_mean(self, n: int) -> torch.Tensor:
+        return torch.cat([self.delta_mean[:1], self.delta_mean[1:].expand(n - 1, 4)])
+
     def step(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One env step: raw next state (B, n, 4) and log(1 - p_contact) (B,).
 
@@ -131,7 +139,7 @@ class InteractionNetwork(nn.Module):
         default and only contacts and walls need a correction.
         """
         delta, logits = self(state, action)
-        out = delta * self.delta_std + self.delta_mean
+        out = delta * self.node_std(state.shape[1]) + self.node_mean(state.shape[1])
         vel = state[..., 2:] + out[..., 2:]
         pos = state[..., :2] + vel + out[..., :2]
         pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))

@@ -38,12 +38,12 @@ class Windows:
         vel = self.seq[..., 2:]
         nxt, cur = self.seq[:, 1:], self.seq[:, :-1]
         correction = nxt[..., :2] - cur[..., :2] - nxt[..., 2:]
-        delta = torch.cat([correction, nxt[..., 2:] - cur[..., 2:]], dim=-1).reshape(-1, 4)
-        std = delta.std(0).clamp_min(1e-3)
+        delta = torch.cat([correction, nxt[..., 2:] - cur[..., 2:]], dim=-1)
+        ego, others = delta[:, :, 0].reshape(-1, 4), delta[:, :, 1:].reshape(-1, 4)
         return {
             "vel_scale": float(vel.std().clamp_min(1e-3)),
-            "delta_mean": delta.mean(0).tolist(),
-            "delta_std": std.tolist(),
+            "delta_mean": [ego.mean(0).tolist(), others.mean(0).tolist()],
+            "delta_std": [ego.std(0).clamp_min(1e-3).tolist(), others.std(0).clamp_min(1e-3).tolist()],
         }
 
     def index(self, count: int, horizon: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:

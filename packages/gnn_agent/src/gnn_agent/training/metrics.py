@@ -77,7 +77,7 @@ def evaluate(net: InteractionNetwork, windows: Windows, count: int = 2000, seed:
     one, lnc = net.step(inputs, actions.reshape(-1, actions.shape[-1]))
     truth = targets.reshape(-1, *s0.shape[1:])
     labels = contacts.reshape(-1)
-    std = net.delta_std
+    std = net.node_std(s0.shape[1])
     out = {
         "loss": float((((one - truth) / std) ** 2).mean() + contact_bce(lnc, labels)),
         "pos_err": float(((one[..., :2] - truth[..., :2]) ** 2).sum(-1).mean().sqrt()),

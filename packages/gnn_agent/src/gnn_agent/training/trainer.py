@@ -76,11 +76,12 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Generator | None = None):
     s0, actions, targets, contacts = batch
     if cfg.noise > 0:
-        s0 = s0 + cfg.noise * net.delta_std * torch.randn(s0.shape, generator=gen).to(s0.device)
+        s0 = s0 + cfg.noise * net.node_std(s0.shape[1]) * torch.randn(s0.shape, generator=gen).to(s0.device)
+    std = net.node_std(s0.shape[1])
     s, loss_state, loss_contact = s0, 0.0, 0.0
     for k in range(actions.shape[1]):
         s, log_nc = net.step(s, actions[:, k])
-        loss_state = loss_state + (((s - targets[:, k]) / net.delta_std) ** 2).mean()
+        loss_state = loss_state + (((s - targets[:, k]) / std) ** 2).mean()
         loss_contact = loss_contact + contact_bce(log_nc, contacts[:, k])
     k = actions.shape[1]
     return (loss_state + cfg.contact_weight * loss_contact) / k

@@ -1,0 +1,128 @@
+"""Monte-Carlo tree search over the 9 discrete actions, on any world model.
+
+STOVE's settings by default: 100 expansions per decision, tree depth 10,
+random rollouts of 20 steps, UCT constant c = 1, discount 0.95. The reward of
+a step is minus its predicted contact probability. An expansion evaluates all
+9 children of a leaf at once, and the K trees of K environments expand side by
+side: each expansion is one batched model call for the K x 9 children and one
+for their K x 9 random rollouts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..models.base import WorldModel, one_hot
+
+N_ACTIONS = 9
+
+
+@dataclass
+class MCTSConfig:
+    expansions: int = 100
+    depth: int = 10
+    rollout_steps: int = 20
+    c: float = 1.0
+    discount: float = 0.95
+
+    def validate(self) -> None:
+        for name in ("expansions", "depth"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1")
+        if self.rollout_steps < 0 or not 0 < self.discount <= 1 or self.c < 0:
+            raise ValueError("rollout_steps >= 0, 0 < discount <= 1 and c >= 0 are required")
+
+
+class _Node:
+    __slots__ = ("state", "reward", "depth", "children", "visits", "value_sum")
+
+    def __init__(self, state: np.ndarray, reward: float, depth: int) -> None:
+        self.state, self.reward, self.depth = state, reward, depth
+        self.children: list[_Node] | None = None
+        self.visits, self.value_sum = 0, 0.0
+
+    def value(self) -> float:
+        return self.value_sum / self.visits if self.visits else 0.0
+
+
+class MCTSPlanner:
+    """``plan(states (K, n, 4)) -> one-hot actions (K, 9)``."""
+
+    def __init__(self, model: WorldModel, config: MCTSConfig | None = None, seed: int | None = 0) -> None:
+        if model.config.action_mode != "discrete":
+            raise ValueError("MCTS plans over discrete actions; use CEM for continuous ones")
+        self.model = model
+        self.cfg = config or MCTSConfig()
+        self.cfg.validate()
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        pass
+
+    def _select(self, root: _Node) -> list[_Node]:
+        path = [root]
+        node = root
+        while node.children is not None:
+            log_n = math.log(max(node.visits, 1))
+            best, best_score = None, -math.inf
+            for child in node.children:
+                if child.visits == 0:
+                    score = math.inf
+                else:
+                    score = child.reward + self.cfg.discount * child.value() + self.cfg.c * math.sqrt(log_n / child.visits)
+                score += 1e-9 * self.rng.random()  # random tie-break
+                if score > best_score:
+                    best, best_score = child, score
+            node = best
+            path.append(node)
+        return path
+
+    def _backup(self, path: list[_Node], value: float) -> None:
+        # value: return from the last node of the path onwards
+        for node in reversed(path):
+            node.visits += 1
+            node.value_sum += value
+            value = node.reward + self.cfg.discount * value
+
+    def plan(self, states: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        states = np.asarray(states, dtype=np.float64)
+        k = states.shape[0]
+        roots = [_Node(states[i], 0.0, 0) for i in range(k)]
+        actions = one_hot(np.arange(N_ACTIONS))[:, None]  # (9, 1, 9)
+        gammas = cfg.discount ** np.arange(cfg.rollout_steps)
+        for _ in range(cfg.expansions):
+            paths = [self._select(root) for root in roots]
+            grow = [i for i, p in enumerate(paths) if p[-1].depth < cfg.depth]
+            for i, p in enumerate(paths):
+                if i not in grow:  # at the depth limit: back up what the leaf already knows
+                    self._backup(p[:-1], p[-1].reward + cfg.discount * p[-1].value())
+            if not grow:
+                continue
+            leaves = np.stack([paths[i][-1].state for i in grow])
+            nxt, p1 = self.model.rollout(np.repeat(leaves, N_ACTIONS, axis=0), np.tile(actions, (len(grow), 1, 1)))
+            children = nxt[:, 0]
+            rewards = -np.nan_to_num(p1[:, 0], nan=1.0)
+            if cfg.rollout_steps:
+                rand = one_hot(self.rng.integers(N_ACTIONS, size=(len(children), cfg.rollout_steps)))
+                _, pr = self.model.rollout(children, rand)
+                values = -(np.nan_to_num(pr, nan=1.0) * gammas).sum(-1)
+            else:
+                values = np.zeros(len(children))
+            for j, i in enumerate(grow):
+                leaf = paths[i][-1]
+                sl = slice(j * N_ACTIONS, (j + 1) * N_ACTIONS)
+                leaf.children = [_Node(s, float(r), leaf.depth + 1) for s, r in zip(children[sl], rewards[sl])]
+                for child, v in zip(leaf.children, values[sl]):
+                    child.visits, child.value_sum = 1, float(v)
+                best = max(r + cfg.discount * v for r, v in zip(rewards[sl], values[sl]))
+                self._backup(paths[i], best)
+        choice = []
+        for root in roots:
+            q = np.array([c.reward + cfg.discount * c.value() for c in root.children])
+            choice.append(int(self.rng.choice(np.flatnonzero(q >= q.max() - 1e-12))))
+        self.last_values = [max(c.reward + cfg.discount * c.value() for c in r.children) for r in roots]
+        return one_hot(np.array(choice))

@@ -1,0 +1,68 @@
+"""Policies with stable-baselines3's ``predict(obs, deterministic=True) -> (action, state)``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .models.base import WorldModel
+from .planning.cem import CEMConfig, CEMPlanner
+
+
+class MPCPolicy:
+    """Model-predictive control: plan with ``planner`` on ``model``, execute the first action.
+
+    ``obs`` is a state observation (n, 4) or a batch (K, n, 4) of K environments,
+    planned together in one batched model call per CEM iteration. Returns an int
+    (discrete) or a (2,) array per environment, as the env's action space expects.
+    With the true simulator (:class:`~gnn_agent.SimulatorModel`) this is the
+    ground-truth MPC baseline.
+    """
+
+    def __init__(self, model: WorldModel, planner: str | Any = "cem", seed: int | None = 0, **planner_kwargs: Any):
+        self.model = model
+        if planner == "cem":
+            self.planner = CEMPlanner(model, CEMConfig(**planner_kwargs), seed=seed)
+        elif planner == "mcts":
+            from .planning.mcts import MCTSConfig, MCTSPlanner
+
+            self.planner = MCTSPlanner(model, MCTSConfig(**planner_kwargs), seed=seed)
+        elif hasattr(planner, "plan"):
+            self.planner = planner
+        else:
+            raise ValueError(f"planner must be 'cem', 'mcts' or an object with plan(), got {planner!r}")
+        self.discrete = model.config.action_mode == "discrete"
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        obs = np.asarray(obs)
+        single = obs.ndim == 2
+        batch = obs[None] if single else obs
+        if batch.ndim != 3 or batch.shape[-1] != 4:
+            raise ValueError(f"MPCPolicy needs state observations (n, 4) or (K, n, 4), got shape {obs.shape}")
+        actions = self.planner.plan(batch.astype(np.float64))
+        if self.discrete:
+            actions = actions.argmax(-1) if actions.ndim == 2 else actions
+            return (int(actions[0]) if single else actions.astype(np.int64)), None
+        actions = actions.astype(np.float32)
+        return (actions[0] if single else actions), None
+
+
+class RandomPolicy:
+    """Uniform random actions of an action space (seeded)."""
+
+    def __init__(self, action_space, seed: int | None = 0) -> None:
+        self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        obs = np.asarray(obs)
+        if obs.ndim == 3:
+            return np.stack([np.asarray(self.action_space.sample()) for _ in range(obs.shape[0])]), None
+        return self.action_space.sample(), None
