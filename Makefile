@@ -16,6 +16,9 @@ $(STAMP): pyproject.toml packages/billiards_env/pyproject.toml packages/gnn_agen
 
 demo: $(STAMP)
 	SDL_VIDEODRIVER=dummy $(VENV)/bin/billiards-env demo --out $(OUT)
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/gnn-agent evaluate --policy gnn-mpc,random --preset $$p --episodes 5 --batch 5 \
+	    --out $(OUT)/mpc-$$p || exit 1; done
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -1,0 +1,54 @@
+"""The gnn-agent command line."""
+
+import csv
+
+import pytest
+
+from billiards_env import datasets
+from gnn_agent.cli import main
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("disc")
+    for split, n in (("train", 30), ("test", 10)):
+        datasets.save(datasets.generate("avoid-discrete", "monte-carlo", n, 25, seed=2, split=split, images=False),
+                      root / f"{split}.npz")
+    return root
+
+
+def test_train_evaluate_model_export(data_dir, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(data_dir), "--out", str(run), "--epochs", "2", "--steps-per-epoch", "10",
+                 "--batch-size", "16", "--hidden", "16", "--eval-windows", "40", "--gifs", "1", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "1-step RMSE" in out and "contact AUC" in out
+    assert main(["evaluate-model", "--model", str(run), "--data", str(data_dir), "--windows", "50"]) == 0
+    table = capsys.readouterr().out
+    assert "| 10-step position RMSE |" in table and "| contact-head AUC |" in table
+    assert main(["export", "--run", str(run), "--name", "mine", "--into", str(tmp_path / "models")]) == 0
+    assert (tmp_path / "models" / "mine.safetensors").is_file()
+    assert not (tmp_path / "models" / "mine.optim.safetensors").exists()
+
+
+def test_evaluate_writes_table_csv_plot_and_gifs(tmp_path, capsys):
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--policy", "gnn-mpc,gt-mpc,random", "--preset", "avoid-discrete", "--episodes", "2",
+                 "--horizons", "2,3", "--population", "6", "--elites", "2", "--iterations", "1", "--batch", "2",
+                 "--out", str(out), "-q"]) == 0
+    table = (out / "table.md").read_text()
+    for method, h in (("gnn-mpc", 2), ("gnn-mpc", 3), ("gt-mpc", 2), ("gt-mpc", 3)):
+        assert f"| {method} | {h} | 2 |" in table
+    assert "| random |  | 2 |" in table
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 5 and {"collision_rate", "se", "latency_median_ms", "latency_p95_ms"} <= set(rows[0])
+    assert (out / "collision_rates.png").is_file()
+    assert (out / "gnn-mpc-h2.gif").is_file() and (out / "random.gif").is_file()
+    assert f"report: {out / 'table.md'}" in capsys.readouterr().out
+
+
+def test_evaluate_rejects_bad_input(tmp_path, capsys):
+    assert main(["evaluate", "--policy", "oracle", "--out", str(tmp_path)]) == 2
+    assert "unknown policy" in capsys.readouterr().err
+    assert main(["evaluate-model", "--model", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
