@@ -80,7 +80,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-POLICIES = ("gnn-mpc", "gt-mpc", "random")
+POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo")
 
 
 def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
@@ -92,6 +92,12 @@ def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
 
     if name == "random":
         return RandomPolicy(ego_action_space(get_config(preset)), seed=args.seed)
+    if name == "ppo":
+        from .baselines.ppo import PPOPolicy
+
+        if not args.ppo_model:
+            raise ValueError("--policy ppo needs --ppo-model (a policy.json written by `gnn-agent ppo train`)")
+        return PPOPolicy(args.ppo_model)
     if name == "gt-mpc":
         model = SimulatorModel(preset)
     else:
@@ -118,7 +124,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise ValueError("horizons must be positive")
     results = []
     for method in methods:
-        for h in ([None] if method == "random" else horizons):
+        for h in ([None] if method in ("random", "ppo") else horizons):
             policy = make_policy(method, args.preset, h or 1, args)
             res = run_episodes(policy, args.preset, args.episodes, args.seed, batch=args.batch,
                                ball_policy=args.ball_policy, record=not args.no_gifs, method=method, horizon=h)
@@ -131,6 +137,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
     md = write_report(results, args.out, title)
     print(f"report: {md}")
+    return 0
+
+
+def cmd_ppo_train(args: argparse.Namespace) -> int:
+    from .baselines.ppo import train_ppo
+
+    path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
+                     ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
+                     tensorboard=args.tensorboard, progress=not args.quiet)
+    print(f"PPO policy: {path}")
+    return 0
+
+
+def cmd_ppo_eval(args: argparse.Namespace) -> int:
+    args.policy, args.ppo_model, args.horizons = "ppo", args.model, "1"
+    args.planner, args.population, args.elites, args.iterations, args.model = "cem", 1, 1, 1, None
+    return cmd_evaluate(args)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import run_compare
+
+    report = run_compare(args.out, quick=not args.full, seed=args.seed, presets=args.presets)
+    print(f"report: {report}")
     return 0
 
 
@@ -179,12 +209,50 @@ def build_parser() -> argparse.ArgumentParser:
     ev2.add_argument("--elites", type=_positive_int, default=8)
     ev2.add_argument("--iterations", type=_positive_int, default=3)
     ev2.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
+    ev2.add_argument("--ppo-model", help="policy.json of a PPO run (for --policy ppo)")
     ev2.add_argument("--batch", type=_positive_int, default=10, help="environments planned side by side (K)")
     ev2.add_argument("--seed", type=int, default=0)
     ev2.add_argument("--out", default="reports/evaluate")
     ev2.add_argument("--no-gifs", action="store_true")
     ev2.add_argument("-q", "--quiet", action="store_true")
     ev2.set_defaults(func=cmd_evaluate)
+
+    ppo = sub.add_parser("ppo", help="the PPO baseline (stable-baselines3)")
+    ppo_sub = ppo.add_subparsers(dest="ppo_command", required=True)
+    pt = ppo_sub.add_parser("train", help="train PPO on the Gymnasium view")
+    pt.add_argument("--preset", default="avoid-continuous", choices=["avoid-continuous", "avoid-discrete",
+                                                                      "avoid-crowded"])
+    pt.add_argument("--timesteps", type=_positive_int, default=100_000)
+    pt.add_argument("--envs", type=_positive_int, default=2, help="SubprocVecEnv workers")
+    pt.add_argument("--ball-policy", default="passive", choices=["passive", "random", "chaser"])
+    pt.add_argument("--eval-freq", type=_positive_int, default=10_000)
+    pt.add_argument("--checkpoint-freq", type=_positive_int, default=50_000)
+    pt.add_argument("--seed", type=int, default=0)
+    pt.add_argument("--out", required=True)
+    pt.add_argument("--tensorboard", action="store_true")
+    pt.add_argument("-q", "--quiet", action="store_true")
+    pt.set_defaults(func=cmd_ppo_train)
+    pe = ppo_sub.add_parser("eval", help="evaluate a trained PPO policy like the MPC policies")
+    pe.add_argument("--model", required=True, help="policy.json written by `gnn-agent ppo train`")
+    pe.add_argument("--preset", default="avoid-continuous")
+    pe.add_argument("--ball-policy", default="passive", choices=["passive", "random", "chaser"])
+    pe.add_argument("--episodes", type=_positive_int, default=100)
+    pe.add_argument("--batch", type=_positive_int, default=10)
+    pe.add_argument("--seed", type=int, default=0)
+    pe.add_argument("--out", default="reports/ppo-eval")
+    pe.add_argument("--no-gifs", action="store_true")
+    pe.add_argument("-q", "--quiet", action="store_true")
+    pe.set_defaults(func=cmd_ppo_eval)
+
+    cmp_ = sub.add_parser("compare", help="PPO vs MPC: collision rate against environment samples")
+    mode = cmp_.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="small budgets, a few minutes (the default)")
+    mode.add_argument("--full", action="store_true", help="PPO up to 1e6 steps, GNN datasets up to 1e5 transitions")
+    cmp_.add_argument("--presets", nargs="+", default=["avoid-continuous", "avoid-discrete"],
+                      choices=["avoid-continuous", "avoid-discrete"])
+    cmp_.add_argument("--seed", type=int, default=0)
+    cmp_.add_argument("--out", default="reports/compare")
+    cmp_.set_defaults(func=cmd_compare)
 
     ex = sub.add_parser("export", help="store a run's best weights as a named model (default: the pretrained set)")
     ex.add_argument("--run", required=True, help="run directory or checkpoint .json")

@@ -1,0 +1,1 @@
+"""Baselines: PPO from stable-baselines3."""

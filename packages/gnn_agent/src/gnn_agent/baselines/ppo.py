@@ -1,0 +1,167 @@
+"""PPO from stable-baselines3 on the Gymnasium view (state observations, flattened).
+
+Training runs ``n_envs`` environments in subprocesses (``SubprocVecEnv``),
+evaluates with ``EvalCallback`` (best model and ``evaluations.npz`` in the run
+directory) and checkpoints periodically with ``CheckpointCallback`` (SB3's zip
+format, for resuming with SB3). The final policy is also exported as
+safetensors + JSON, which :class:`PPOPolicy` loads without unpickling, so a
+trained PPO runs through the same evaluation as the MPC policies.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from billiards_env import GYM_IDS
+
+PRESET_IDS = {preset: env_id for env_id, preset in GYM_IDS.items()}
+
+
+def _env_factory(preset: str, seed: int, ball_policy: str):
+    def make():
+        from stable_baselines3.common.monitor import Monitor
+
+        import billiards_env  # noqa: F401  (registers the ids in a subprocess)
+
+        env = Monitor(gym.wrappers.FlattenObservation(gym.make(PRESET_IDS[preset], ball_policy=ball_policy)))
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        return env
+
+    return make
+
+
+def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str = "passive"):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    if preset not in PRESET_IDS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESET_IDS)}")
+    fns = [_env_factory(preset, seed + i, ball_policy) for i in range(n_envs)]
+    return SubprocVecEnv(fns, start_method="spawn") if n_envs > 1 else DummyVecEnv(fns)
+
+
+def train_ppo(
+    preset: str,
+    timesteps: int,
+    out: str | os.PathLike,
+    *,
+    seed: int = 0,
+    n_envs: int = 2,
+    ball_policy: str = "passive",
+    eval_freq: int = 10_000,
+    eval_episodes: int = 10,
+    checkpoint_freq: int = 50_000,
+    tensorboard: bool = False,
+    progress: bool = True,
+    ppo_kwargs: dict[str, Any] | None = None,
+) -> Path:
+    """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+
+    if timesteps < 1 or n_envs < 1:
+        raise ValueError("timesteps and n_envs must be >= 1")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    venv = make_vec_env(preset, n_envs, seed, ball_policy)
+    eval_env = make_vec_env(preset, 1, seed + 10_000, ball_policy)
+
+    class Progress(BaseCallback):
+        def _on_training_start(self) -> None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=timesteps, desc=f"PPO {preset}", unit="step", disable=not progress)
+
+        def _on_step(self) -> bool:
+            self.bar.n = self.num_timesteps
+            self.bar.refresh()
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
+    model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
+                tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
+    callbacks = [
+        EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
+                     best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0),
+        CheckpointCallback(save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / "checkpoints"),
+                           name_prefix="ppo"),
+        Progress(),
+    ]
+    try:
+        model.learn(total_timesteps=timesteps, callback=callbacks)
+    except KeyboardInterrupt:
+        model.save(out / "interrupted")
+        raise
+    finally:
+        venv.close()
+        eval_env.close()
+    model.save(out / "final")
+    return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps))
+
+
+def export_policy(model, path: str | os.PathLike, **info: Any) -> Path:
+    """The policy network as safetensors + JSON (spaces and architecture), atomically."""
+    path = Path(path)
+    weights = path.with_suffix(".safetensors")
+    tmp = weights.with_name(f".{weights.name}.tmp")
+    save_file({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}, str(tmp))
+    os.replace(tmp, weights)
+    space = model.action_space
+    meta = {
+        "format": "gnn-agent-ppo-policy",
+        "obs_dim": int(np.prod(model.observation_space.shape)),
+        "action": {"type": "discrete", "n": int(space.n)} if isinstance(space, gym.spaces.Discrete)
+        else {"type": "box", "low": space.low.tolist(), "high": space.high.tolist()},
+        "weights": weights.name,
+        **info,
+    }
+    js = path.with_suffix(".json")
+    tmp = js.with_name(f".{js.name}.tmp")
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, js)
+    return js
+
+
+class PPOPolicy:
+    """A trained PPO policy with ``predict(obs, deterministic=True) -> (action, None)``.
+
+    ``obs``: one (n, 4) state observation or a batch (K, n, 4).
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        path = Path(path)
+        meta = json.loads(path.read_text())
+        if meta.get("format") != "gnn-agent-ppo-policy":
+            raise ValueError(f"{path}: not an exported PPO policy")
+        obs_space = gym.spaces.Box(-np.inf, np.inf, (meta["obs_dim"],), np.float32)
+        a = meta["action"]
+        act_space = (gym.spaces.Discrete(a["n"]) if a["type"] == "discrete"
+                     else gym.spaces.Box(np.array(a["low"], np.float32), np.array(a["high"], np.float32)))
+        self.policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0)
+        self.policy.load_state_dict(load_file(str(path.with_name(meta["weights"]))))
+        self.policy.set_training_mode(False)
+        self.meta = meta
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        obs = np.asarray(obs, dtype=np.float32)
+        single = obs.ndim == 2
+        flat = obs.reshape(1 if single else obs.shape[0], -1)
+        with torch.no_grad():
+            actions, _ = self.policy.predict(flat, deterministic=deterministic)
+        return (actions[0] if single else actions), None

@@ -1,0 +1,155 @@
+"""PPO vs MPC: collision rate against the environment samples each method used.
+
+For each avoidance preset: PPO at several training budgets, GNN-MPC with GNNs
+trained on datasets of several sizes (transitions = sequences x 100 steps, the
+Monte-Carlo ego policy for discrete, random for continuous), random actions
+(0 samples) and GT-MPC (the true simulator, no samples). Every method is
+evaluated on the same seeded episodes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+QUICK = {"ppo": [10_000, 30_000], "gnn": [10_000, 30_000], "episodes": 10, "gnn_minutes": 0.5, "gt_population": 16,
+         "gt_iterations": 1}
+FULL = {"ppo": [20_000, 100_000, 300_000, 1_000_000], "gnn": [10_000, 30_000, 100_000], "episodes": 100,
+        "gnn_minutes": 10.0, "gt_population": 64, "gt_iterations": 3}
+PRESETS = ("avoid-continuous", "avoid-discrete")
+
+
+@dataclass
+class Row:
+    preset: str
+    method: str
+    samples: int
+    rate: float
+    se: float
+    seconds: float
+
+
+def _evaluate(policy, preset, episodes, seed, record):
+    from .evaluation import run_episodes
+
+    return run_episodes(policy, preset, episodes, seed, batch=10, record=record)
+
+
+def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS,
+                log=print) -> Path:
+    from billiards_env import datasets, get_config
+    from billiards_env.adapters import ego_action_space
+    from billiards_env.cli import DEFAULT_DATA_POLICY, write_gif
+
+    from . import SimulatorModel, load_model
+    from .baselines.ppo import PPOPolicy, train_ppo
+    from .policies import MPCPolicy, RandomPolicy
+    from .training import TrainConfig, train
+
+    plan = QUICK if quick else FULL
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    t_all = time.perf_counter()
+    eval_seed = 10_000 + seed  # evaluation episodes differ from every training seed
+    episodes = plan["episodes"]
+
+    def record(preset, method, samples, policy, t0):
+        res = _evaluate(policy, preset, episodes, eval_seed, record=True)
+        r = Row(preset, method, samples, float(res.rates.mean()),
+                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), time.perf_counter() - t0)
+        rows.append(r)
+        write_gif(out / f"{preset}-{method}-{samples}.gif", res.frames)
+        log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
+            f"({r.seconds:.0f} s)")
+
+    for preset in presets:
+        cfg = get_config(preset)
+
+        t0 = time.perf_counter()
+        record(preset, "random", 0, RandomPolicy(ego_action_space(cfg), seed=seed), t0)
+        t0 = time.perf_counter()
+        record(preset, "gt-mpc", 0, MPCPolicy(SimulatorModel(cfg), "cem", seed=seed, horizon=10,
+                                      population=plan["gt_population"], elites=min(8, plan["gt_population"] // 2),
+                                      iterations=plan.get("gt_iterations", 3)), t0)
+        for size in plan["gnn"]:
+            t0 = time.perf_counter()
+            n_seq = max(1, size // 100)
+            data = out / "data" / f"{preset}-{size}"
+            policy_name = DEFAULT_DATA_POLICY[cfg.action_mode]
+            for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
+                ds = datasets.generate(preset, policy_name, n, 100, seed=seed, split=split, images=False, workers=2)
+                datasets.save(ds, data / f"{split}.npz")
+            run = out / "runs" / f"{preset}-{size}"
+            tc = TrainConfig(epochs=40, steps_per_epoch=600, batch_size=256, rollout=1, eval_windows=500,
+                             max_minutes=plan["gnn_minutes"], seed=seed)
+            train(data, run, tc, progress=False, gifs=0, log=lambda s: None)
+            record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=seed, horizon=10), t0)
+        for budget in plan["ppo"]:
+            t0 = time.perf_counter()
+            path = train_ppo(preset, budget, out / "ppo" / f"{preset}-{budget}", seed=seed, n_envs=2,
+                             eval_freq=max(budget // 5, 2_000), checkpoint_freq=max(budget // 2, 5_000),
+                             progress=False)
+            record(preset, "ppo", budget, PPOPolicy(path), t0)
+    return write_compare_report(rows, out, quick, time.perf_counter() - t_all)
+
+
+def efficiency(rows: list[Row], preset: str) -> str:
+    gnn = [r for r in rows if r.preset == preset and r.method == "gnn-mpc"]
+    ppo = sorted((r for r in rows if r.preset == preset and r.method == "ppo"), key=lambda r: r.samples)
+    if not gnn or not ppo:
+        return "n/a"
+    ref = max(gnn, key=lambda r: r.samples)
+    match = next((r for r in ppo if r.rate <= ref.rate), None)
+    if match is None:
+        return (f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.rate:.4f}) within {ppo[-1].samples:,} samples "
+                f"(ratio > {ppo[-1].samples / ref.samples:.1f}x)")
+    return f"PPO needed {match.samples:,} samples to match GNN-MPC@{ref.samples:,}: {match.samples / ref.samples:.1f}x"
+
+
+def write_compare_report(rows: list[Row], out: Path, quick: bool, seconds: float) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    presets = sorted({r.preset for r in rows})
+    fig, axes = plt.subplots(1, len(presets), figsize=(6 * len(presets), 4), squeeze=False)
+    lines = ["# PPO vs MPC: collision rate against environment samples", "",
+             f"Mode: {'quick' if quick else 'full'}; total wall time {seconds / 60:.1f} min on this machine. "
+             "Collision rate: fraction of the 100 steps of an episode with an ego contact, mean and standard error "
+             "over the same seeded evaluation episodes for every method. Samples: environment steps used to train "
+             "(PPO) or in the GNN's dataset (GNN-MPC); random and GT-MPC use none.", "",
+             "| preset | method | samples | collision rate | s.e. | wall time (s) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.preset} | {r.method} | {r.samples:,} | {r.rate:.4f} | {r.se:.4f} | {r.seconds:.0f} |")
+    lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset):", ""]
+    for ax, preset in zip(axes[0], presets):
+        lines.append(f"- {preset}: {efficiency(rows, preset)}")
+        for method, style in (("ppo", "o-"), ("gnn-mpc", "s-")):
+            pts = sorted((r.samples, r.rate, r.se) for r in rows if r.preset == preset and r.method == method)
+            if pts:
+                x, y, e = map(np.array, zip(*pts))
+                ax.errorbar(x, y, yerr=e, fmt=style, label=method, capsize=3)
+        for method, style in (("random", "--"), ("gt-mpc", ":")):
+            for r in rows:
+                if r.preset == preset and r.method == method:
+                    ax.axhline(r.rate, linestyle=style, color="gray", label=f"{method} ({r.rate:.3f})")
+        ax.set(xscale="log", xlabel="environment samples", ylabel="collision rate", title=preset)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = out / ".comparison.png.tmp.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, out / "comparison.png")
+    lines += ["", "Plot: `comparison.png`; one GIF per method and budget: `PRESET-METHOD-SAMPLES.gif`.", ""]
+    report = out / "report.md"
+    (out / ".report.md.tmp").write_text("\n".join(lines))
+    os.replace(out / ".report.md.tmp", report)
+    return report

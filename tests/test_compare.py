@@ -1,0 +1,25 @@
+"""`gnn-agent compare` end to end, on tiny budgets."""
+
+from gnn_agent import compare
+from gnn_agent.cli import main
+
+
+def test_compare_quick_writes_a_report_listing_every_method(tmp_path, monkeypatch, capsys):
+    tiny = {"ppo": [256], "gnn": [500], "episodes": 2, "gnn_minutes": 0.02, "gt_population": 4}
+    monkeypatch.setattr(compare, "QUICK", tiny)
+    assert main(["compare", "--quick", "--presets", "avoid-discrete", "--out", str(tmp_path)]) == 0
+    report = (tmp_path / "report.md").read_text()
+    for method, samples in (("random", "0"), ("gt-mpc", "0"), ("gnn-mpc", "500"), ("ppo", "256")):
+        assert f"| avoid-discrete | {method} | {samples} |" in report, method
+    assert "Sample efficiency" in report and "- avoid-discrete: " in report
+    assert (tmp_path / "comparison.png").is_file()
+    assert (tmp_path / "avoid-discrete-gnn-mpc-500.gif").is_file()
+    assert f"report: {tmp_path / 'report.md'}" in capsys.readouterr().out
+
+
+def test_efficiency_ratio():
+    rows = [compare.Row("p", "gnn-mpc", 100_000, 0.01, 0.0, 0), compare.Row("p", "ppo", 20_000, 0.2, 0.0, 0),
+            compare.Row("p", "ppo", 300_000, 0.009, 0.0, 0), compare.Row("p", "ppo", 1_000_000, 0.005, 0.0, 0)]
+    assert compare.efficiency(rows, "p") == "PPO needed 300,000 samples to match GNN-MPC@100,000: 3.0x"
+    rows = rows[:2]
+    assert compare.efficiency(rows, "p").endswith("within 20,000 samples (ratio > 0.2x)")

@@ -1,0 +1,43 @@
+"""The PPO baseline: trains, saves, loads, and runs through the common evaluation."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gnn_agent.baselines.ppo import PPOPolicy, train_ppo
+from gnn_agent.cli import main
+from gnn_agent.evaluation import run_episodes
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
+def test_ppo_trains_saves_and_loads(preset, tmp_path):
+    path = train_ppo(preset, 512, tmp_path, n_envs=2, eval_freq=256, eval_episodes=1, checkpoint_freq=256,
+                     progress=False, ppo_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1})
+    meta = json.loads(path.read_text())
+    assert meta["timesteps"] >= 512 and meta["preset"] == preset
+    assert (tmp_path / "final.zip").is_file() and (tmp_path / "best_model.zip").is_file()
+    assert (tmp_path / "evaluations.npz").is_file() and list((tmp_path / "checkpoints").glob("ppo_*.zip"))
+
+    from stable_baselines3 import PPO
+
+    sb3 = PPO.load(tmp_path / "final.zip", device="cpu")
+    ours = PPOPolicy(path)  # from safetensors, no unpickling
+    obs = np.random.default_rng(0).uniform(1, 9, size=(5, 3, 4)).astype(np.float32)
+    a_sb3, _ = sb3.predict(obs.reshape(5, -1), deterministic=True)
+    a_ours, _ = ours.predict(obs)
+    np.testing.assert_array_equal(a_sb3, a_ours)
+    single, _ = ours.predict(obs[0])
+    np.testing.assert_allclose(single, a_ours[0], atol=1e-5)
+    result = run_episodes(ours, preset, 2, seed=0, batch=2, steps=20)
+    assert result.rates.shape == (2,)
+
+
+def test_ppo_eval_cli(tmp_path, capsys):
+    path = train_ppo("avoid-discrete", 256, tmp_path / "run", n_envs=1, eval_freq=10_000, progress=False,
+                     ppo_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1})
+    assert main(["ppo", "eval", "--model", str(path), "--preset", "avoid-discrete", "--episodes", "2", "--batch", "2",
+                 "--out", str(tmp_path / "eval"), "-q"]) == 0
+    assert "| ppo |  | 2 |" in (tmp_path / "eval" / "table.md").read_text()
+    assert main(["evaluate", "--policy", "ppo", "--out", str(tmp_path / "x")]) == 2
+    assert "--ppo-model" in capsys.readouterr().err
