@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-OUT    ?= reports/env-demo
+OUT    ?= reports/demo
 
 .PHONY: demo test test-slow bench calibrate data pretrained clean
 
@@ -15,10 +15,8 @@ $(STAMP): pyproject.toml packages/billiards_env/pyproject.toml packages/gnn_agen
 	touch $(STAMP)
 
 demo: $(STAMP)
-	SDL_VIDEODRIVER=dummy $(VENV)/bin/billiards-env demo --out $(OUT)
-	for p in avoid-continuous avoid-discrete; do \
-	  $(VENV)/bin/gnn-agent evaluate --policy gnn-mpc,random --preset $$p --episodes 5 --batch 5 \
-	    --out $(OUT)/mpc-$$p || exit 1; done
+	SDL_VIDEODRIVER=dummy $(VENV)/bin/billiards-env demo --out $(OUT)/env -q
+	$(VENV)/bin/gnn-agent compare --quick --out $(OUT)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -99,7 +100,10 @@ def train_ppo(
         Progress(),
     ]
     try:
-        model.learn(total_timesteps=timesteps, callback=callbacks)
+        with warnings.catch_warnings():
+            # a 1-process evaluation env beside the SubprocVecEnv is intended
+            warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            model.learn(total_timesteps=timesteps, callback=callbacks)
     except KeyboardInterrupt:
         model.save(out / "interrupted")
         raise
