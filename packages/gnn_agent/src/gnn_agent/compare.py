@@ -34,12 +34,6 @@ class Row:
     seconds: float
 
 
-def _evaluate(policy, preset, episodes, seed, record):
-    from .evaluation import run_episodes
-
-    return run_episodes(policy, preset, episodes, seed, batch=10, record=record)
-
-
 def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS,
                 log=print) -> Path:
     from billiards_env import datasets, get_config
@@ -48,6 +42,7 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
 
     from . import SimulatorModel, load_model
     from .baselines.ppo import PPOPolicy, train_ppo
+    from .evaluation import run_episodes
     from .policies import MPCPolicy, RandomPolicy
     from .training import TrainConfig, train
 
@@ -60,7 +55,7 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     episodes = plan["episodes"]
 
     def record(preset, method, samples, policy, t0):
-        res = _evaluate(policy, preset, episodes, eval_seed, record=True)
+        res = run_episodes(policy, preset, episodes, eval_seed, batch=10, record=True)
         r = Row(preset, method, samples, float(res.rates.mean()),
                 float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), time.perf_counter() - t0)
         rows.append(r)
