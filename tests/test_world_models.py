@@ -22,10 +22,11 @@ def tiny_data(tmp_path_factory):
     return root
 
 
-def small_net(preset="avoid-continuous", hidden=32, seed=0):
+def small_net(preset="avoid-continuous", hidden=32, seed=0, geometry=True):
     torch.manual_seed(seed)
     cfg = get_config(preset)
-    return InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=hidden, action_dim=9 if preset == "avoid-discrete" else 2))
+    return InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=hidden, action_dim=9 if preset == "avoid-discrete" else 2,
+                                        geometry_features=geometry))
 
 
 def random_states(n_balls, b, seed=0):
@@ -63,8 +64,9 @@ def test_gnn_batching_matches_one_by_one():
         np.testing.assert_allclose(ps[0], pb[i], atol=1e-6)
 
 
-def test_gnn_is_permutation_equivariant_over_the_other_balls():
-    model = GNNWorldModel(small_net(preset="avoid-crowded"))
+@pytest.mark.parametrize("geometry", [False, True])
+def test_gnn_is_permutation_equivariant_over_the_other_balls(geometry):
+    model = GNNWorldModel(small_net(preset="avoid-crowded", geometry=geometry))
     states = random_states(6, 4)
     actions = np.random.default_rng(2).uniform(-2, 2, size=(4, 3, 2))
     perm = np.array([0, 3, 1, 5, 2, 4])  # the ego stays first
@@ -74,8 +76,9 @@ def test_gnn_is_permutation_equivariant_over_the_other_balls():
     np.testing.assert_allclose(p_perm, p, atol=1e-6)
 
 
-def test_a_three_ball_model_runs_on_six_balls():
-    model = GNNWorldModel(small_net())
+@pytest.mark.parametrize("geometry", [False, True])
+def test_a_three_ball_model_runs_on_six_balls(geometry):
+    model = GNNWorldModel(small_net(geometry=geometry))
     pred, p = model.rollout(random_states(6, 2), np.zeros((2, 4, 2)))
     assert pred.shape == (2, 4, 6, 4) and p.shape == (2, 4)
 
@@ -88,10 +91,11 @@ def test_discrete_actions_as_one_hot():
     np.testing.assert_array_equal(one_hot(np.array([2]))[0], np.eye(9, dtype=np.float32)[2])
 
 
-@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete", "avoid-crowded"])
-def test_simulator_model_matches_env_step_exactly(preset):
+@pytest.mark.parametrize("preset,balls", [("avoid-continuous", "passive"), ("avoid-discrete", "passive"),
+                                           ("avoid-crowded", "passive"), ("avoid-continuous", "chaser")])
+def test_simulator_model_matches_env_step_exactly(preset, balls):
     cfg = get_config(preset)
-    env = BilliardsEnv(preset)
+    env = BilliardsEnv(preset, ball_policy=balls)
     env.reset(seed=4)
     env.action_space.seed(4)
     start = env.world.get_state()
@@ -102,9 +106,49 @@ def test_simulator_model_matches_env_step_exactly(preset):
         rewards.append(r)
         states.append(env.world.get_state())
     actions = one_hot(np.array(raw)) if cfg.action_mode == "discrete" else np.array(raw, dtype=np.float32)
-    pred, contact = SimulatorModel(cfg).rollout(start[None], actions[None])
+    pred, contact = SimulatorModel(cfg, ball_policy=balls).rollout(start[None], actions[None])
     assert np.array_equal(pred[0], np.array(states))
+    if balls != "passive":  # the scripted balls really act: the passive model differs
+        assert not np.array_equal(SimulatorModel(cfg).rollout(start[None], actions[None])[0], pred)
     assert np.array_equal(-contact[0], np.array(rewards))
+
+
+def test_time_to_contact_feature():
+    from gnn_agent.models.gnn import MAX_CONTACT_TIME, time_to_contact
+
+    rel_p = torch.tensor([[3.0, 0.0], [3.0, 0.0], [1.5, 0.0], [0.0, 2.5], [3.0, 0.0]])
+    rel_v = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, -2.0], [-0.1, 0.0]])
+    dot = (rel_p * rel_v).sum(-1, keepdim=True)
+    t = time_to_contact(rel_p, rel_v, dot, torch.tensor(2.0))[:, 0]
+    # closing head-on from gap 1 at speed 1; moving apart; already overlapping; closing at 2 from gap 0.5;
+    # closing too slowly to touch within the clip
+    np.testing.assert_allclose(t.numpy(), [1.0, MAX_CONTACT_TIME, 0.0, 0.25, MAX_CONTACT_TIME], atol=1e-6)
+    rel_p.requires_grad_(True)  # grazing and resting pairs must not give NaN gradients in rollout training
+    time_to_contact(rel_p, torch.zeros_like(rel_v), torch.zeros_like(dot), torch.tensor(2.0)).sum().backward()
+    assert torch.isfinite(rel_p.grad).all()
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete", "avoid-crowded"])
+def test_symmetry_augmentation_is_a_symmetry_of_the_physics(preset):
+    """Simulating the mapped start state with the mapped actions gives the mapped targets."""
+    from gnn_agent.training.data import augment_symmetry
+
+    cfg = get_config(preset)
+    sim = SimulatorModel(cfg)
+    rng = np.random.default_rng(0)
+    b, k = 24, 8
+    s0 = np.stack([sim.worlds[0].sample_initial_state(rng) for _ in range(b)])
+    if cfg.action_mode == "discrete":
+        actions = one_hot(rng.integers(0, 9, size=(b, k)))
+    else:
+        actions = rng.uniform(-2, 2, size=(b, k, 2)).astype(np.float32)
+    targets, contacts = sim.rollout(s0, actions)
+    batch = [torch.as_tensor(x, dtype=torch.float64) for x in (s0, actions, targets, contacts)]
+    m0, m_actions, m_targets, m_contacts = augment_symmetry(batch, cfg, torch.Generator().manual_seed(1))
+    assert np.abs(m_targets.numpy() - targets).max() > 1.0  # the windows really moved
+    again, again_contacts = sim.rollout(m0.numpy(), m_actions.numpy().astype(np.float32))
+    np.testing.assert_allclose(again, m_targets.numpy(), atol=1e-9)
+    assert np.array_equal(again_contacts, m_contacts.numpy())
 
 
 def test_constant_velocity_baseline_bounces_off_walls():

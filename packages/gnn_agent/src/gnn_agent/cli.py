@@ -19,6 +19,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         epochs=args.epochs, steps_per_epoch=args.steps_per_epoch, batch_size=args.batch_size, rollout=args.rollout,
         noise=args.noise, lr=args.lr, hidden=args.hidden, seed=args.seed, eval_windows=args.eval_windows,
         max_minutes=args.max_minutes, device=args.device, threads=args.threads,
+        augment=not args.no_augment, geometry_features=not args.no_geometry_features,
     )
     result = train(args.data, args.out, cfg, resume=args.resume, tensorboard=args.tensorboard,
                    progress=not args.quiet, gifs=args.gifs)
@@ -94,7 +95,7 @@ def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
             raise ValueError("--policy ppo needs --ppo-model (a policy.json written by `gnn-agent ppo train`)")
         return PPOPolicy(args.ppo_model)
     if name == "gt-mpc":
-        model = SimulatorModel(preset)
+        model = SimulatorModel(preset, ball_policy=args.ball_policy, seed=args.seed)
     else:
         source = args.model or preset
         model = load_model(pretrained_path(source) if source in PRETRAINED else source)
@@ -108,6 +109,8 @@ def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from .evaluation import run_episodes, write_report
 
     methods = [m.strip() for m in args.policy.split(",")]
@@ -121,8 +124,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for method in methods:
         for h in ([None] if method in ("random", "ppo") else horizons):
             policy = make_policy(method, args.preset, h or 1, args)
+            bar = None if args.quiet else tqdm(total=args.episodes, desc=f"{method} H={h or '-'}", unit="episode",
+                                               leave=False)
             res = run_episodes(policy, args.preset, args.episodes, args.seed, batch=args.batch,
-                               ball_policy=args.ball_policy, record=not args.no_gifs, method=method, horizon=h)
+                               ball_policy=args.ball_policy, record=not args.no_gifs, method=method, horizon=h,
+                               progress=bar.update if bar else None)
+            if bar:
+                bar.close()
             r = res.row
             if not args.quiet:
                 print(f"{method:8s} H={h if h else '-':>3} collision rate {r['collision_rate']:.4f} +- {r['se']:.4f} "
@@ -174,6 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--noise", type=float, default=0.0, help="input noise, in units of the one-step change's std")
     tr.add_argument("--lr", type=float, default=2e-3)
     tr.add_argument("--hidden", type=_positive_int, default=128)
+    tr.add_argument("--no-augment", action="store_true",
+                    help="do not map training windows through random symmetries of the square box")
+    tr.add_argument("--no-geometry-features", action="store_true",
+                    help="leave out the wall-gap node features and the time-to-contact edge feature")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--eval-windows", type=_positive_int, default=2000)
     tr.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")

@@ -29,6 +29,10 @@ from .base import check_rollout_args
 
 NODE_STATE = 4
 EDGE_FEATURES = 7
+WALL_FEATURES = 4
+#: the wall gaps and times to contact are clipped at these (radii, env steps): farther is irrelevant
+MAX_WALL_GAP = 4.0
+MAX_CONTACT_TIME = 2.0
 
 
 @dataclass
@@ -42,6 +46,9 @@ class GNNConfig:
     #: mean and std of the network targets, row 0 for the ego, row 1 for the other balls
     delta_mean: list[list[float]] = field(default_factory=lambda: [[0.0] * 4, [0.0] * 4])
     delta_std: list[list[float]] = field(default_factory=lambda: [[1.0] * 4, [1.0] * 4])
+    #: also give each node its gaps to the four walls and each edge its time to contact
+    #: (False in checkpoints made before these features existed)
+    geometry_features: bool = False
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -76,11 +83,12 @@ class InteractionNetwork(nn.Module):
         self.config = config
         env = config.env_config
         h = config.hidden
-        node_in = NODE_STATE + 1 + config.action_dim
+        extra = config.geometry_features
+        node_in = NODE_STATE + 1 + config.action_dim + (WALL_FEATURES if extra else 0)
         self.node_in = node_in
         self.w_recv = nn.Linear(node_in, h)
         self.w_send = nn.Linear(node_in, h, bias=False)
-        self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)
+        self.w_edge = nn.Linear(EDGE_FEATURES + (1 if extra else 0), h, bias=False)
         self.edge_mlp = _mlp([h, h, h])
         self.node_mlp = _mlp([node_in + h, h, h, NODE_STATE])
         self.contact_mlp = _mlp([h, h, 1])
@@ -103,14 +111,23 @@ class InteractionNetwork(nn.Module):
         ego[:, 0] = 1.0
         act = torch.zeros(b, n, self.config.action_dim, dtype=state.dtype, device=state.device)
         act[:, 0] = action / self.action_scale
-        nodes = torch.cat([pos, vel, ego, act], dim=-1)
+        parts = [pos, vel, ego, act]
+        r = self.ball_radius
+        if self.config.geometry_features:
+            p = state[..., :2]
+            walls = torch.cat([p - r, self.box_size - r - p], dim=-1) / r
+            parts.append(walls.clamp(0.0, MAX_WALL_GAP))
+        nodes = torch.cat(parts, dim=-1)
         rel_p = state[:, None, :, :2] - state[:, :, None, :2]  # (B, i, j, 2): j relative to i
         rel_v = state[:, None, :, 2:] - state[:, :, None, 2:]
         dist = torch.sqrt((rel_p**2).sum(-1, keepdim=True) + 1e-9)
-        gap = (dist - 2 * self.ball_radius) / self.ball_radius
-        closing = -(rel_p * rel_v).sum(-1, keepdim=True) / dist / self.vel_scale
-        edges = torch.cat([rel_p / self.half_size, rel_v / self.vel_scale, dist / self.half_size, gap, closing], dim=-1)
-        return nodes, edges
+        gap = (dist - 2 * r) / r
+        dot = (rel_p * rel_v).sum(-1, keepdim=True)
+        closing = -dot / dist / self.vel_scale
+        parts = [rel_p / self.half_size, rel_v / self.vel_scale, dist / self.half_size, gap, closing]
+        if self.config.geometry_features:
+            parts.append(time_to_contact(rel_p, rel_v, dot, 2 * r))
+        return nodes, torch.cat(parts, dim=-1)
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
@@ -146,6 +163,19 @@ class InteractionNetwork(nn.Module):
         nxt = torch.cat([pos, vel], dim=-1)
         log_no_contact = -nn.functional.softplus(logits).sum(-1)
         return nxt, log_no_contact
+
+
+def time_to_contact(rel_p: torch.Tensor, rel_v: torch.Tensor, dot: torch.Tensor, contact_dist: torch.Tensor):
+    """Steps until two balls moving at constant velocity touch, clipped to [0, MAX_CONTACT_TIME]
+    (the clip value when they never do; 0 when they already overlap)."""
+    vv = (rel_v**2).sum(-1, keepdim=True)
+    c = (rel_p**2).sum(-1, keepdim=True) - contact_dist**2
+    disc = dot**2 - vv * c
+    t = (-dot - torch.sqrt(disc.clamp_min(1e-12))) / vv.clamp_min(1e-9)
+    hits = (disc > 0) & (dot < 0)
+    t = torch.where(hits, t, torch.full_like(t, MAX_CONTACT_TIME))
+    t = torch.where(c <= 0, torch.zeros_like(t), t)
+    return t.clamp(0.0, MAX_CONTACT_TIME)
 
 
 def contact_probability(log_no_contact: torch.Tensor) -> torch.Tensor:

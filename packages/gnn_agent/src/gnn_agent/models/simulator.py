@@ -1,22 +1,35 @@
 """The true simulator as a world model: a pool of billiards_env physics worlds
-driven by set_state / step. It matches ``env.step`` exactly."""
+driven by set_state / step. It matches ``env.step`` exactly, the scripted
+balls included: pass the env's ``ball_policy``."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from billiards_env import BilliardsConfig, World, get_config
+from billiards_env.policies import get_ball_policy
 
 from .base import action_dim, check_rollout_args
 
 
 class SimulatorModel:
-    """Ground-truth dynamics; contact "probabilities" are 0 or 1."""
+    """Ground-truth dynamics; contact "probabilities" are 0 or 1.
+
+    ``ball_policy`` names the other balls' script, as in the env
+    (``"passive"``, ``"chaser"`` or ``"random"``). Chaser and passive balls are
+    functions of the state, so rollouts are exact; random balls draw from
+    this model's own generator (``seed``), so they match the env in
+    distribution only.
+    """
 
     any_n = False
 
-    def __init__(self, config: BilliardsConfig | str) -> None:
+    def __init__(self, config: BilliardsConfig | str, ball_policy: str = "passive", seed: int = 0) -> None:
         self.config = get_config(config)
+        self.ball_policy_name = ball_policy
+        self._ball_policy = get_ball_policy(ball_policy)
+        self._passive = ball_policy == "passive"
+        self._rng = np.random.default_rng(seed)
         self.worlds: list[World] = [World(self.config)]
 
     @property
@@ -36,9 +49,11 @@ class SimulatorModel:
         world = self.worlds[0]
         for i in range(b):
             world.set_state(states[i])
+            state = states[i]
             for t in range(h):
-                contact[i, t] = world.step(self._ego_action(actions[i, t])) > 0
-                out[i, t] = world.get_state()
+                others = None if self._passive else self._ball_policy(state, self._rng)
+                contact[i, t] = world.step(self._ego_action(actions[i, t]), others) > 0
+                out[i, t] = state = world.get_state()
         return out, contact
 
     def predict(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float]:

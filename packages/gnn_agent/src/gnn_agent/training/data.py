@@ -62,3 +62,51 @@ class Windows:
 
     def sample(self, count: int, horizon: int, generator: torch.Generator):
         return self.gather(*self.index(count, horizon, generator), horizon)
+
+
+def _discrete_permutations() -> torch.Tensor:
+    """(8, 9) index maps: row g sends discrete action k to the action pointing along T_g(direction k)."""
+    from billiards_env.physics import DISCRETE_DIRECTIONS
+
+    dirs = torch.as_tensor(DISCRETE_DIRECTIONS, dtype=torch.float64)
+    rows = []
+    for g in range(8):
+        moved = _transform_vectors(dirs, torch.full((len(dirs),), g))
+        rows.append(torch.cdist(moved, dirs).argmin(1))
+    return torch.stack(rows)
+
+
+def _transform_vectors(v: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """Apply element ``g`` (0..7) of the square's symmetry group to 2-D vectors v (B, ..., 2);
+    bit 2 swaps x and y, then bits 0 and 1 flip x and y."""
+    shape = (-1,) + (1,) * (v.dim() - 2)
+    swap = (g & 4).bool().view(shape)
+    x, y = v[..., 0], v[..., 1]
+    x, y = torch.where(swap, y, x), torch.where(swap, x, y)
+    sx = 1.0 - 2.0 * (g & 1).to(v.dtype).view(shape)
+    sy = 1.0 - 2.0 * ((g >> 1) & 1).to(v.dtype).view(shape)
+    return torch.stack([x * sx, y * sy], dim=-1)
+
+
+def augment_symmetry(batch, config, generator: torch.Generator):
+    """Map every window of a batch through a random symmetry of the square box
+    (the 8 rotations and reflections about its centre). The physics is
+    invariant under them, so this multiplies the distinct training windows by 8
+    without changing their distribution. Continuous actions turn like
+    velocities; one-hot discrete actions are permuted onto the turned direction."""
+    s0, actions, targets, contacts = batch
+    g = torch.randint(0, 8, (s0.shape[0],), generator=generator)
+    centre = config.size / 2
+
+    def states(s: torch.Tensor) -> torch.Tensor:
+        pos = _transform_vectors(s[..., :2] - centre, g) + centre
+        return torch.cat([pos, _transform_vectors(s[..., 2:], g)], dim=-1)
+
+    if actions.shape[-1] == 2:
+        actions = _transform_vectors(actions, g)
+    else:
+        perm = _discrete_permutations()[g]  # (B, 9): new index of each old action
+        moved = torch.zeros_like(actions)
+        moved.scatter_(-1, perm[:, None, :].expand_as(actions), actions)
+        actions = moved
+    return states(s0), actions, states(targets), contacts

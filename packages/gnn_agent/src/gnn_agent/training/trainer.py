@@ -27,7 +27,7 @@ from billiards_env.render import draw
 
 from ..models.gnn import GNNConfig, InteractionNetwork, contact_bce
 from .checkpoint import load_network, load_optimizer, read_meta, save_checkpoint
-from .data import Windows
+from .data import Windows, augment_symmetry
 from .metrics import evaluate, rollout
 
 CSV_FIELDS = ["epoch", "split", "step", "lr", "loss", "pos_err", "vel_err", "coll_bce", "coll_auc",
@@ -44,6 +44,10 @@ class TrainConfig:
     noise: float = 0.0
     lr: float = 2e-3
     hidden: int = 128
+    #: wall gaps on the nodes and time to contact on the edges (see GNNConfig)
+    geometry_features: bool = True
+    #: map each training window through a random symmetry of the square box
+    augment: bool = True
     contact_weight: float = 1.0
     seed: int = 0
     eval_windows: int = 2000
@@ -165,7 +169,8 @@ def train(
         torch.manual_seed(cfg.seed)
         stats = train_w.stats()
         net = InteractionNetwork(GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden,
-                                           action_dim=train_w.actions.shape[-1], **stats))
+                                           action_dim=train_w.actions.shape[-1],
+                                           geometry_features=cfg.geometry_features, **stats))
     device = torch.device(cfg.device)
     net.to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -191,7 +196,10 @@ def train(
         while state["global_step"] < total_steps:
             net.train()
             gen.manual_seed(cfg.seed * 1_000_003 + state["global_step"])
-            batch = [t.to(device) for t in train_w.sample(cfg.batch_size, cfg.rollout, gen)]
+            batch = train_w.sample(cfg.batch_size, cfg.rollout, gen)
+            if cfg.augment:
+                batch = augment_symmetry(batch, train_w.config, gen)
+            batch = [t.to(device) for t in batch]
             lr = learning_rate(cfg, state["global_step"])
             for group in optimizer.param_groups:
                 group["lr"] = lr
