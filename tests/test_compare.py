@@ -23,3 +23,37 @@ def test_efficiency_ratio():
     assert compare.efficiency(rows, "p") == "PPO needed 300,000 samples to match GNN-MPC@100,000: 3.0x"
     rows = rows[:2]
     assert compare.efficiency(rows, "p").endswith("within 20,000 samples (ratio > 0.2x)")
+
+
+def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):
+    import json
+
+    import pytest
+
+    from gnn_agent import evaluation
+
+    monkeypatch.setattr(compare, "QUICK", {"ppo": [128, 256], "gnn": [500], "episodes": 2, "gnn_minutes": 0.02,
+                                           "gt_population": 4})
+    real = evaluation.run_episodes
+    calls = []
+
+    def interrupted_at_the_third(*args, **kwargs):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "run_episodes", interrupted_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        compare.run_compare(tmp_path, presets=["avoid-discrete"], log=lambda s: None)
+    first = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert [r["method"] for r in first] == ["random", "gt-mpc"]
+    monkeypatch.setattr(evaluation, "run_episodes", real)
+    messages = []
+    compare.run_compare(tmp_path, presets=["avoid-discrete"], log=messages.append)
+    assert messages[0].startswith(f"continuing {tmp_path}: 2 rows")
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert rows[:2] == first  # kept, not measured again
+    assert [(r["method"], r["samples"]) for r in rows[2:]] == [("gnn-mpc", 500), ("ppo", 128), ("ppo", 256)]
+    report = (tmp_path / "report.md").read_text()
+    assert "| avoid-discrete | ppo | 128 |" in report and "| avoid-discrete | ppo | 256 |" in report

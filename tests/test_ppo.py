@@ -13,9 +13,15 @@ from gnn_agent.evaluation import run_episodes
 @pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
 def test_ppo_trains_saves_and_loads(preset, tmp_path):
     path = train_ppo(preset, 512, tmp_path, n_envs=2, eval_freq=256, eval_episodes=1, checkpoint_freq=256,
-                     progress=False, ppo_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1})
+                     progress=False, ppo_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1},
+                     snapshots=[256])
     meta = json.loads(path.read_text())
-    assert meta["timesteps"] >= 512 and meta["preset"] == preset
+    assert meta["timesteps"] >= 512 and meta["preset"] == preset and meta["train_seconds"] > 0
+    snap = json.loads((tmp_path / "snapshot-256.json").read_text())
+    assert 256 <= snap["timesteps"] < 512 and 0 < snap["train_seconds"] < meta["train_seconds"]
+    early, late = PPOPolicy(tmp_path / "snapshot-256.json"), PPOPolicy(path)
+    assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy()) for a, b in
+               zip(early.policy.state_dict().values(), late.policy.state_dict().values()))  # trained on after it
     assert (tmp_path / "final.zip").is_file() and (tmp_path / "best_model.zip").is_file()
     assert (tmp_path / "evaluations.npz").is_file() and list((tmp_path / "checkpoints").glob("ppo_*.zip"))
 

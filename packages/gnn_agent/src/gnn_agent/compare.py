@@ -9,6 +9,8 @@ evaluated on the same seeded episodes.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import os
 import time
@@ -34,8 +36,26 @@ class Row:
     seconds: float
 
 
+def _load_rows(path: Path, mode: dict) -> list[Row]:
+    """Rows finished by an earlier, interrupted run with the same plan (none if the plan changed)."""
+    if not path.is_file():
+        return []
+    saved = json.loads(path.read_text())
+    if saved.get("mode") != mode:
+        return []
+    return [Row(**r) for r in saved["rows"]]
+
+
+def _save_rows(path: Path, mode: dict, rows: list[Row]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps({"mode": mode, "rows": [dataclasses.asdict(r) for r in rows]}, indent=1))
+    os.replace(tmp, path)
+
+
 def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS,
                 log=print) -> Path:
+    """Run the comparison into ``out``; rerunning after an interruption keeps the finished rows
+    (``rows.json``) and continues the GNN training it was in (``train --resume``)."""
     from billiards_env import datasets, get_config
     from billiards_env.adapters import ego_action_space
     from billiards_env.cli import DEFAULT_DATA_POLICY, write_gif
@@ -49,48 +69,66 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     plan = QUICK if quick else FULL
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows: list[Row] = []
-    t_all = time.perf_counter()
+    mode = {"quick": quick, "seed": seed, "plan": plan}
+    rows_path = out / "rows.json"
+    rows = _load_rows(rows_path, mode)
+    if rows:
+        log(f"continuing {out}: {len(rows)} rows already measured ({rows_path})")
+    done = {(r.preset, r.method, r.samples) for r in rows}
+    t_all = time.perf_counter() - sum(r.seconds for r in rows)
     eval_seed = 10_000 + seed  # evaluation episodes differ from every training seed
     episodes = plan["episodes"]
 
-    def record(preset, method, samples, policy, t0):
+    def record(preset, method, samples, policy, seconds_before: float, t0: float):
         res = run_episodes(policy, preset, episodes, eval_seed, batch=10, record=True)
         r = Row(preset, method, samples, float(res.rates.mean()),
-                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), time.perf_counter() - t0)
+                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))),
+                seconds_before + time.perf_counter() - t0)
         rows.append(r)
+        _save_rows(rows_path, mode, rows)
         write_gif(out / f"{preset}-{method}-{samples}.gif", res.frames)
         log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
             f"({r.seconds:.0f} s)")
 
     for preset in presets:
         cfg = get_config(preset)
-
-        t0 = time.perf_counter()
-        record(preset, "random", 0, RandomPolicy(ego_action_space(cfg), seed=seed), t0)
-        t0 = time.perf_counter()
-        record(preset, "gt-mpc", 0, MPCPolicy(SimulatorModel(cfg), "cem", seed=seed, horizon=10,
-                                      population=plan["gt_population"], elites=min(8, plan["gt_population"] // 2),
-                                      iterations=plan.get("gt_iterations", 3)), t0)
+        if (preset, "random", 0) not in done:
+            record(preset, "random", 0, RandomPolicy(ego_action_space(cfg), seed=seed), 0.0, time.perf_counter())
+        if (preset, "gt-mpc", 0) not in done:
+            record(preset, "gt-mpc", 0, MPCPolicy(SimulatorModel(cfg), "cem", seed=seed, horizon=10,
+                                          population=plan["gt_population"], elites=min(8, plan["gt_population"] // 2),
+                                          iterations=plan.get("gt_iterations", 3)), 0.0, time.perf_counter())
         for size in plan["gnn"]:
+            if (preset, "gnn-mpc", size) in done:
+                continue
             t0 = time.perf_counter()
             n_seq = max(1, size // 100)
             data = out / "data" / f"{preset}-{size}"
             policy_name = DEFAULT_DATA_POLICY[cfg.action_mode]
             for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
-                ds = datasets.generate(preset, policy_name, n, 100, seed=seed, split=split, images=False, workers=2)
-                datasets.save(ds, data / f"{split}.npz")
+                if not (data / f"{split}.npz").is_file():
+                    ds = datasets.generate(preset, policy_name, n, 100, seed=seed, split=split, images=False,
+                                           workers=2)
+                    datasets.save(ds, data / f"{split}.npz")
             run = out / "runs" / f"{preset}-{size}"
             tc = TrainConfig(epochs=40, steps_per_epoch=600, batch_size=256, rollout=1, eval_windows=500,
                              max_minutes=plan["gnn_minutes"], seed=seed)
-            train(data, run, tc, progress=False, gifs=0, log=lambda s: None)
-            record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=seed, horizon=10), t0)
-        for budget in plan["ppo"]:
-            t0 = time.perf_counter()
-            path = train_ppo(preset, budget, out / "ppo" / f"{preset}-{budget}", seed=seed, n_envs=2,
-                             eval_freq=max(budget // 5, 2_000), checkpoint_freq=max(budget // 2, 5_000),
-                             progress=False)
-            record(preset, "ppo", budget, PPOPolicy(path), t0)
+            result = train(data, run, tc, resume=True, progress=False, gifs=0, log=lambda s: None)
+            if result["interrupted"]:
+                raise KeyboardInterrupt
+            record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=seed, horizon=10), 0.0, t0)
+        budgets = [b for b in plan["ppo"] if (preset, "ppo", b) not in done]
+        if budgets:
+            # one PPO run to the largest budget; the smaller budgets are its snapshots on the way
+            run = out / "ppo" / preset
+            top = max(plan["ppo"])
+            final = train_ppo(preset, top, run, seed=seed, n_envs=2, eval_freq=max(top // 20, 2_000),
+                              checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets)
+            for budget in budgets:
+                path = final if budget == top else run / f"snapshot-{budget}.json"
+                meta = json.loads(path.read_text())
+                record(preset, "ppo", budget, PPOPolicy(path), float(meta.get("train_seconds", 0.0)),
+                       time.perf_counter())
     return write_compare_report(rows, out, quick, time.perf_counter() - t_all)
 
 

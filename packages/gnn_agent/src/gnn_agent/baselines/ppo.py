@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -63,8 +64,14 @@ def train_ppo(
     tensorboard: bool = False,
     progress: bool = True,
     ppo_kwargs: dict[str, Any] | None = None,
+    snapshots: list[int] | tuple[int, ...] = (),
 ) -> Path:
-    """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path."""
+    """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
+
+    ``snapshots``: also export the policy as ``snapshot-STEPS.{json,safetensors}``
+    as soon as that many env steps were collected (PPO's learning curve from one
+    run; each snapshot's JSON records the steps and the training seconds so far).
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
@@ -89,6 +96,18 @@ def train_ppo(
         def _on_training_end(self) -> None:
             self.bar.close()
 
+    class Snapshots(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.todo = sorted(b for b in set(snapshots) if b <= timesteps)
+            self.t0 = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            while self.todo and self.num_timesteps >= self.todo[0]:
+                export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset,
+                              timesteps=int(self.num_timesteps), train_seconds=time.perf_counter() - self.t0)
+                self.todo.pop(0)
+            return True
+
     kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
     model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
                 tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
@@ -98,12 +117,15 @@ def train_ppo(
         CheckpointCallback(save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / "checkpoints"),
                            name_prefix="ppo"),
         Progress(),
+        Snapshots(),
     ]
     try:
         with warnings.catch_warnings():
             # a 1-process evaluation env beside the SubprocVecEnv is intended
             warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            t0 = time.perf_counter()
             model.learn(total_timesteps=timesteps, callback=callbacks)
+            seconds = time.perf_counter() - t0
     except KeyboardInterrupt:
         model.save(out / "interrupted")
         raise
@@ -111,7 +133,8 @@ def train_ppo(
         venv.close()
         eval_env.close()
     model.save(out / "final")
-    return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps))
+    return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
+                         train_seconds=seconds)
 
 
 def export_policy(model, path: str | os.PathLike, **info: Any) -> Path:
