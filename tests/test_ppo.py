@@ -47,3 +47,28 @@ def test_ppo_eval_cli(tmp_path, capsys):
     assert "| ppo |  | 2 |" in (tmp_path / "eval" / "table.md").read_text()
     assert main(["evaluate", "--policy", "ppo", "--out", str(tmp_path / "x")]) == 2
     assert "--ppo-model" in capsys.readouterr().err
+
+
+def test_ppo_resume_continues_from_the_interrupted_checkpoint(tmp_path, monkeypatch):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    small = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}
+
+    class CtrlC(BaseCallback):  # a Ctrl-C after 128 steps
+        def _on_step(self):
+            if self.num_timesteps >= 128:
+                raise KeyboardInterrupt
+            return True
+
+    original = PPO.learn
+    monkeypatch.setattr(PPO, "learn", lambda self, total_timesteps, callback=None, **kw:
+                        original(self, total_timesteps, callback=[*callback, CtrlC()], **kw))
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo("avoid-discrete", 512, tmp_path, n_envs=1, eval_freq=10_000, progress=False, ppo_kwargs=small)
+    monkeypatch.setattr(PPO, "learn", original)
+    assert (tmp_path / "interrupted.zip").is_file() and not (tmp_path / "policy.json").exists()
+    assert PPO.load(tmp_path / "interrupted.zip").num_timesteps == 128
+    path = train_ppo("avoid-discrete", 512, tmp_path, n_envs=1, eval_freq=10_000, progress=False, ppo_kwargs=small,
+                     resume=True)
+    assert json.loads(path.read_text())["timesteps"] == 512  # 128 before the interruption + 384 after it

@@ -148,7 +148,7 @@ def cmd_ppo_train(args: argparse.Namespace) -> int:
 
     path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
                      ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
-                     tensorboard=args.tensorboard, progress=not args.quiet)
+                     tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume)
     print(f"PPO policy: {path}")
     return 0
 
@@ -237,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--seed", type=int, default=0)
     pt.add_argument("--out", required=True)
     pt.add_argument("--tensorboard", action="store_true")
+    pt.add_argument("--resume", action="store_true",
+                    help="continue from the newest checkpoint in --out (interrupted.zip after Ctrl-C)")
     pt.add_argument("-q", "--quiet", action="store_true")
     pt.set_defaults(func=cmd_ppo_train)
     pe = ppo_sub.add_parser("eval", help="evaluate a trained PPO policy like the MPC policies")

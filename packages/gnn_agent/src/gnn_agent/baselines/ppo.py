@@ -65,12 +65,17 @@ def train_ppo(
     progress: bool = True,
     ppo_kwargs: dict[str, Any] | None = None,
     snapshots: list[int] | tuple[int, ...] = (),
+    resume: bool = False,
 ) -> Path:
     """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
 
     ``snapshots``: also export the policy as ``snapshot-STEPS.{json,safetensors}``
     as soon as that many env steps were collected (PPO's learning curve from one
     run; each snapshot's JSON records the steps and the training seconds so far).
+    ``resume``: continue from the newest of ``interrupted.zip`` (written on
+    Ctrl-C) and the periodic checkpoints in ``out``, up to ``timesteps`` in all
+    (the environments start new episodes, so this is not bit-identical to an
+    uninterrupted run).
     """
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
@@ -98,7 +103,7 @@ def train_ppo(
 
     class Snapshots(BaseCallback):
         def _on_training_start(self) -> None:
-            self.todo = sorted(b for b in set(snapshots) if b <= timesteps)
+            self.todo = sorted(b for b in set(snapshots) if start < b <= timesteps)
             self.t0 = time.perf_counter()
 
         def _on_step(self) -> bool:
@@ -109,8 +114,16 @@ def train_ppo(
             return True
 
     kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
-    model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
-                tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
+    latest = latest_checkpoint(out) if resume else None
+    if latest is not None:
+        model = PPO.load(latest, env=venv, device="cpu",
+                         tensorboard_log=str(out / "tensorboard") if tensorboard else None)
+        if progress:
+            print(f"resuming {latest} at step {model.num_timesteps:,}")
+    else:
+        model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
+                    tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
+    start = int(model.num_timesteps)
     callbacks = [
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0),
@@ -124,10 +137,12 @@ def train_ppo(
             # a 1-process evaluation env beside the SubprocVecEnv is intended
             warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
             t0 = time.perf_counter()
-            model.learn(total_timesteps=timesteps, callback=callbacks)
+            model.learn(total_timesteps=max(timesteps - start, 0), callback=callbacks, reset_num_timesteps=start == 0)
             seconds = time.perf_counter() - t0
     except KeyboardInterrupt:
         model.save(out / "interrupted")
+        print(f"interrupted at step {model.num_timesteps:,}: saved {out / 'interrupted.zip'}; "
+              "continue with --resume")
         raise
     finally:
         venv.close()
@@ -135,6 +150,13 @@ def train_ppo(
     model.save(out / "final")
     return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
                          train_seconds=seconds)
+
+
+def latest_checkpoint(out: str | os.PathLike) -> Path | None:
+    """The newest SB3 zip a run left: ``interrupted.zip`` or ``checkpoints/ppo_*_steps.zip``."""
+    out = Path(out)
+    found = [p for p in [out / "interrupted.zip", *out.glob("checkpoints/ppo_*_steps.zip")] if p.is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime_ns) if found else None
 
 
 def export_policy(model, path: str | os.PathLike, **info: Any) -> Path:
