@@ -113,6 +113,35 @@ def test_simulator_model_matches_env_step_exactly(preset, balls):
     assert np.array_equal(-contact[0], np.array(rewards))
 
 
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
+def test_ego_prior_is_the_envs_action_rule(preset):
+    """With zero network output, the ego-prior model is exact free flight from the commanded velocity:
+    it equals the true simulator wherever the ego meets no ball and no wall."""
+    cfg = get_config(preset)
+    discrete = cfg.action_mode == "discrete"
+    net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2,
+                                       ego_prior=True, geometry_features=True))
+    with torch.no_grad():
+        net.node_mlp[-1].weight.zero_()
+        net.node_mlp[-1].bias.zero_()
+    rng = np.random.default_rng(3)
+    b = 50
+    states = np.zeros((b, 3, 4))
+    states[:, 0, :2] = rng.uniform(4.2, 5.8, size=(b, 2))
+    states[:, 0, 2:] = rng.uniform(-1.4, 1.4, size=(b, 2))
+    states[:, 1, :2], states[:, 2, :2] = [1.5, 1.5], [8.5, 8.5]  # far away, at rest
+    actions = one_hot(rng.integers(0, 9, size=(b, 1))) if discrete else rng.uniform(-2, 2, (b, 1, 2)).astype(np.float32)
+    pred, _ = GNNWorldModel(net).rollout(states, actions)
+    truth, contact = SimulatorModel(cfg).rollout(states, actions)
+    assert not contact.any()
+    np.testing.assert_allclose(pred, truth, atol=1e-5)
+    plain = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2))
+    with torch.no_grad():
+        plain.node_mlp[-1].weight.zero_()
+        plain.node_mlp[-1].bias.zero_()
+    assert np.abs(GNNWorldModel(plain).rollout(states, actions)[0] - truth).max() > 0.1  # the prior is what did it
+
+
 def test_time_to_contact_feature():
     from gnn_agent.models.gnn import MAX_CONTACT_TIME, time_to_contact
 

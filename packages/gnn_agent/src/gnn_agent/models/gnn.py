@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from billiards_env import BilliardsConfig
+from billiards_env.physics import DISCRETE_DIRECTIONS
 
 from .base import check_rollout_args
 
@@ -49,6 +50,11 @@ class GNNConfig:
     #: also give each node its gaps to the four walls and each edge its time to contact
     #: (False in checkpoints made before these features existed)
     geometry_features: bool = False
+    #: start the ego from its commanded velocity: the env's documented action rule
+    #: (discrete: set to action_force x direction; continuous: v + ego_accel_scale x a,
+    #: speed capped at ego_max_speed) is applied before the network, which then learns
+    #: only contacts and walls; this velocity is also a node input and enters the edges
+    ego_prior: bool = False
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -84,7 +90,7 @@ class InteractionNetwork(nn.Module):
         env = config.env_config
         h = config.hidden
         extra = config.geometry_features
-        node_in = NODE_STATE + 1 + config.action_dim + (WALL_FEATURES if extra else 0)
+        node_in = NODE_STATE + 1 + config.action_dim + (WALL_FEATURES if extra else 0) + (2 if config.ego_prior else 0)
         self.node_in = node_in
         self.w_recv = nn.Linear(node_in, h)
         self.w_send = nn.Linear(node_in, h, bias=False)
@@ -100,6 +106,23 @@ class InteractionNetwork(nn.Module):
         self.register_buffer("delta_std", torch.tensor(config.delta_std))
         # continuous actions enter as a / bound in [-1, 1]; one-hot rows as they are
         self.register_buffer("action_scale", torch.tensor(env.ego_action_bound if config.action_dim == 2 else 1.0))
+        self.register_buffer("directions", torch.tensor(DISCRETE_DIRECTIONS * env.action_force, dtype=torch.float32),
+                             persistent=False)
+        self.accel_scale, self.max_ego_speed = env.ego_accel_scale, env.ego_max_speed
+
+    def commanded_velocity(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """(B, n, 2): the ego's velocity after its action (before any contact or wall), the
+        others' current velocities; the current velocities for every ball without ``ego_prior``."""
+        vel = state[..., 2:]
+        if not self.config.ego_prior:
+            return vel
+        if self.config.action_dim == 2:
+            u = vel[:, 0] + self.accel_scale * action
+            speed = torch.sqrt((u**2).sum(-1, keepdim=True) + 1e-12)
+            u = u * torch.clamp(self.max_ego_speed / speed, max=1.0)
+        else:
+            u = action @ self.directions.to(action.dtype)
+        return torch.cat([u[:, None], vel[:, 1:]], dim=1)
 
     # -------------------------------------------------------------- features
     def features(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -112,6 +135,9 @@ class InteractionNetwork(nn.Module):
         act = torch.zeros(b, n, self.config.action_dim, dtype=state.dtype, device=state.device)
         act[:, 0] = action / self.action_scale
         parts = [pos, vel, ego, act]
+        moving = self.commanded_velocity(state, action)
+        if self.config.ego_prior:
+            parts.append(moving / self.vel_scale)
         r = self.ball_radius
         if self.config.geometry_features:
             p = state[..., :2]
@@ -119,7 +145,7 @@ class InteractionNetwork(nn.Module):
             parts.append(walls.clamp(0.0, MAX_WALL_GAP))
         nodes = torch.cat(parts, dim=-1)
         rel_p = state[:, None, :, :2] - state[:, :, None, :2]  # (B, i, j, 2): j relative to i
-        rel_v = state[:, None, :, 2:] - state[:, :, None, 2:]
+        rel_v = moving[:, None, :] - moving[:, :, None]
         dist = torch.sqrt((rel_p**2).sum(-1, keepdim=True) + 1e-9)
         gap = (dist - 2 * r) / r
         dot = (rel_p * rel_v).sum(-1, keepdim=True)
@@ -152,12 +178,13 @@ class InteractionNetwork(nn.Module):
         """One env step: raw next state (B, n, 4) and log(1 - p_contact) (B,).
 
         The network predicts the velocity change dv and a position correction
-        c: v' = v + dv and p' = p + v' + c, so that free flight (c = 0) is the
-        default and only contacts and walls need a correction.
+        c: v' = u + dv and p' = p + v' + c, where u is the current velocity
+        (with ``ego_prior``, the ego's commanded one), so that free flight
+        (c = 0) is the default and only contacts and walls need a correction.
         """
         delta, logits = self(state, action)
         out = delta * self.node_std(state.shape[1]) + self.node_mean(state.shape[1])
-        vel = state[..., 2:] + out[..., 2:]
+        vel = self.commanded_velocity(state, action) + out[..., 2:]
         pos = state[..., :2] + vel + out[..., :2]
         pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
         nxt = torch.cat([pos, vel], dim=-1)

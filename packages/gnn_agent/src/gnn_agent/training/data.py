@@ -32,13 +32,19 @@ class Windows:
     def length(self) -> int:
         return self.actions.shape[1]
 
-    def stats(self) -> dict[str, object]:
+    def stats(self, commanded=None) -> dict[str, object]:
         """Velocity scale and mean/std of the network's targets: the position
-        correction to free flight, p' - p - v', and the velocity change v' - v."""
+        correction to free flight, p' - p - v', and the velocity change v' - u,
+        where u = ``commanded(states, actions)`` (default: the current velocity)."""
         vel = self.seq[..., 2:]
         nxt, cur = self.seq[:, 1:], self.seq[:, :-1]
+        if commanded is None:
+            u = cur[..., 2:]
+        else:
+            flat = cur.reshape(-1, *cur.shape[2:])
+            u = commanded(flat, self.actions.reshape(-1, self.actions.shape[-1])).reshape(*cur.shape[:-1], 2)
         correction = nxt[..., :2] - cur[..., :2] - nxt[..., 2:]
-        delta = torch.cat([correction, nxt[..., 2:] - cur[..., 2:]], dim=-1)
+        delta = torch.cat([correction, nxt[..., 2:] - u], dim=-1)
         ego, others = delta[:, :, 0].reshape(-1, 4), delta[:, :, 1:].reshape(-1, 4)
         return {
             "vel_scale": float(vel.std().clamp_min(1e-3)),

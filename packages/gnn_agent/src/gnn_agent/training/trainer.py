@@ -46,6 +46,8 @@ class TrainConfig:
     hidden: int = 128
     #: wall gaps on the nodes and time to contact on the edges (see GNNConfig)
     geometry_features: bool = True
+    #: start the ego from its commanded velocity (see GNNConfig)
+    ego_prior: bool = True
     #: map each training window through a random symmetry of the square box
     augment: bool = True
     contact_weight: float = 1.0
@@ -167,10 +169,12 @@ def train(
         if resume:
             log(f"no checkpoint in {out}; starting a new run")
         torch.manual_seed(cfg.seed)
-        stats = train_w.stats()
-        net = InteractionNetwork(GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden,
-                                           action_dim=train_w.actions.shape[-1],
-                                           geometry_features=cfg.geometry_features, **stats))
+        model_cfg = GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden, action_dim=train_w.actions.shape[-1],
+                              geometry_features=cfg.geometry_features, ego_prior=cfg.ego_prior)
+        with torch.no_grad():
+            stats = train_w.stats(InteractionNetwork(model_cfg).commanded_velocity)
+        torch.manual_seed(cfg.seed)
+        net = InteractionNetwork(dataclasses.replace(model_cfg, **stats))
     device = torch.device(cfg.device)
     net.to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
