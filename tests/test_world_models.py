@@ -142,6 +142,24 @@ def test_ego_prior_is_the_envs_action_rule(preset):
     assert np.abs(GNNWorldModel(plain).rollout(states, actions)[0] - truth).max() > 0.1  # the prior is what did it
 
 
+def test_local_messages_ignore_balls_out_of_reach():
+    """Balls that cannot reach anyone within the step change nothing, so adding them keeps the prediction."""
+    cfg = get_config("avoid-continuous")
+    near = np.array([[[5.0, 5.0, 0.5, 0.0], [7.2, 5.0, -0.3, 0.0], [3.0, 6.0, 0.0, 0.2]]])
+    far = np.concatenate([near, [[[1.2, 1.2, 0.0, 0.0], [8.8, 8.8, 0.0, 0.0], [1.2, 8.8, 0.0, 0.0]]]], axis=1)
+    action = np.array([[[0.5, 0.0]]], np.float32)
+    for local in (True, False):
+        net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, ego_prior=True, local_messages=local))
+        model = GNNWorldModel(net)
+        p3, c3 = model.rollout(near, action)
+        p6, c6 = model.rollout(far, action)
+        same = np.allclose(p6[:, :, :3], p3, atol=1e-6) and np.allclose(c6, c3, atol=1e-6)
+        assert same == local, local
+    net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, ego_prior=True, local_messages=True))
+    mask = net.edge_mask(torch.tensor(far, dtype=torch.float32), torch.tensor(action[:, 0]))
+    assert mask[0, 0, 1] == 1 and mask[0, 0, 3] == 0 and mask[0, 3, 4] == 0
+
+
 def test_time_to_contact_feature():
     from gnn_agent.models.gnn import MAX_CONTACT_TIME, time_to_contact
 

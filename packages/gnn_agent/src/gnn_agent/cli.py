@@ -20,6 +20,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         noise=args.noise, lr=args.lr, hidden=args.hidden, seed=args.seed, eval_windows=args.eval_windows,
         max_minutes=args.max_minutes, device=args.device, threads=args.threads,
         augment=not args.no_augment, geometry_features=not args.no_geometry_features, ego_prior=not args.no_ego_prior,
+        local_messages=not args.no_local_messages,
     )
     result = train(args.data, args.out, cfg, resume=args.resume, tensorboard=args.tensorboard,
                    progress=not args.quiet, gifs=args.gifs)
@@ -188,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="leave out the wall-gap node features and the time-to-contact edge feature")
     tr.add_argument("--no-ego-prior", action="store_true",
                     help="learn the ego's action rule too, instead of starting it from its commanded velocity")
+    tr.add_argument("--no-local-messages", action="store_true",
+                    help="let every pair of balls exchange messages, however far apart")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--eval-windows", type=_positive_int, default=2000)
     tr.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")

@@ -34,6 +34,8 @@ WALL_FEATURES = 4
 #: the wall gaps and times to contact are clipped at these (radii, env steps): farther is irrelevant
 MAX_WALL_GAP = 4.0
 MAX_CONTACT_TIME = 2.0
+#: box units of slack on the reach of a step for ``local_messages``
+LOCAL_MARGIN = 1.0
 
 
 @dataclass
@@ -55,6 +57,11 @@ class GNNConfig:
     #: speed capped at ego_max_speed) is applied before the network, which then learns
     #: only contacts and walls; this velocity is also a node input and enters the edges
     ego_prior: bool = False
+    #: pass messages only between balls that can touch within the step at their current
+    #: (commanded) velocities, with LOCAL_MARGIN to spare; other pairs send nothing and
+    #: their contact logits are -inf, so far balls add nothing and the model's sums do not
+    #: grow with the number of balls
+    local_messages: bool = False
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -155,16 +162,29 @@ class InteractionNetwork(nn.Module):
             parts.append(time_to_contact(rel_p, rel_v, dot, 2 * r))
         return nodes, torch.cat(parts, dim=-1)
 
+    def edge_mask(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """(B, n, n) 1 where j may send to i: i != j and, with ``local_messages``, within reach."""
+        n = state.shape[1]
+        mask = (1.0 - torch.eye(n, dtype=state.dtype, device=state.device)).expand(state.shape[0], n, n)
+        if self.config.local_messages:
+            moving = self.commanded_velocity(state, action).detach()
+            pos = state[..., :2].detach()
+            dist = (pos[:, None] - pos[:, :, None]).norm(dim=-1)
+            reach = (moving[:, None] - moving[:, :, None]).norm(dim=-1) + LOCAL_MARGIN
+            mask = mask * (dist - 2 * self.ball_radius <= reach).to(state.dtype)
+        return mask
+
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
         nodes, edges = self.features(state, action)
-        n = nodes.shape[1]
         pre = self.w_recv(nodes)[:, :, None] + self.w_send(nodes)[:, None, :] + self.w_edge(edges)
         msg = self.edge_mlp(torch.relu(pre))  # (B, i, j, H)
-        mask = 1.0 - torch.eye(n, dtype=msg.dtype, device=msg.device)
-        agg = (msg * mask[None, :, :, None]).sum(2)
+        mask = self.edge_mask(state, action)
+        agg = (msg * mask[..., None]).sum(2)
         delta = self.node_mlp(torch.cat([nodes, agg], dim=-1))
         logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)  # edges ego <- j
+        if self.config.local_messages:
+            logits = torch.where(mask[:, 0, 1:] > 0, logits, torch.full_like(logits, -30.0))
         return delta, logits
 
     def node_std(self, n: int) -> torch.Tensor:

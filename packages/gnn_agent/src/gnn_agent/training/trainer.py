@@ -48,6 +48,8 @@ class TrainConfig:
     geometry_features: bool = True
     #: start the ego from its commanded velocity (see GNNConfig)
     ego_prior: bool = True
+    #: messages only between balls within reach of each other (see GNNConfig)
+    local_messages: bool = True
     #: map each training window through a random symmetry of the square box
     augment: bool = True
     contact_weight: float = 1.0
@@ -170,7 +172,8 @@ def train(
             log(f"no checkpoint in {out}; starting a new run")
         torch.manual_seed(cfg.seed)
         model_cfg = GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden, action_dim=train_w.actions.shape[-1],
-                              geometry_features=cfg.geometry_features, ego_prior=cfg.ego_prior)
+                              geometry_features=cfg.geometry_features, ego_prior=cfg.ego_prior,
+                              local_messages=cfg.local_messages)
         with torch.no_grad():
             stats = train_w.stats(InteractionNetwork(model_cfg).commanded_velocity)
         torch.manual_seed(cfg.seed)
