@@ -57,3 +57,11 @@ def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):
     assert [(r["method"], r["samples"]) for r in rows[2:]] == [("gnn-mpc", 500), ("ppo", 128), ("ppo", 256)]
     report = (tmp_path / "report.md").read_text()
     assert "| avoid-discrete | ppo | 128 |" in report and "| avoid-discrete | ppo | 256 |" in report
+
+
+def test_compare_refuses_a_directory_of_another_plan(tmp_path, monkeypatch):
+    import pytest
+
+    (tmp_path / "rows.json").write_text('{"mode": {"quick": false, "seed": 0, "plan": {}}, "rows": []}')
+    with pytest.raises(ValueError, match="another plan or seed"):
+        compare.run_compare(tmp_path, quick=True, presets=["avoid-discrete"], log=lambda s: None)

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+import gnn_agent.baselines.ppo as ppo
 from gnn_agent.baselines.ppo import PPOPolicy, train_ppo
 from gnn_agent.cli import main
 from gnn_agent.evaluation import run_episodes
@@ -18,10 +19,15 @@ def test_ppo_trains_saves_and_loads(preset, tmp_path):
     meta = json.loads(path.read_text())
     assert meta["timesteps"] >= 512 and meta["preset"] == preset and meta["train_seconds"] > 0
     snap = json.loads((tmp_path / "snapshot-256.json").read_text())
-    assert 256 <= snap["timesteps"] < 512 and 0 < snap["train_seconds"] < meta["train_seconds"]
+    # exported after the update on the first 256 samples, as learn(total_timesteps=256) would return it
+    assert snap["timesteps"] == 256 and 0 < snap["train_seconds"] < meta["train_seconds"]
+    from stable_baselines3 import PPO as SB3PPO
+
+    untrained = SB3PPO("MlpPolicy", ppo.make_vec_env(preset, 1), seed=0).policy.state_dict()
     early, late = PPOPolicy(tmp_path / "snapshot-256.json"), PPOPolicy(path)
-    assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy()) for a, b in
-               zip(early.policy.state_dict().values(), late.policy.state_dict().values()))  # trained on after it
+    for other in (untrained, late.policy.state_dict()):  # neither the start nor the end of the run
+        assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy()) for a, b in
+                   zip(early.policy.state_dict().values(), other.values()))
     assert (tmp_path / "final.zip").is_file() and (tmp_path / "best_model.zip").is_file()
     assert (tmp_path / "evaluations.npz").is_file() and list((tmp_path / "checkpoints").glob("ppo_*.zip"))
 
@@ -72,3 +78,5 @@ def test_ppo_resume_continues_from_the_interrupted_checkpoint(tmp_path, monkeypa
     path = train_ppo("avoid-discrete", 512, tmp_path, n_envs=1, eval_freq=10_000, progress=False, ppo_kwargs=small,
                      resume=True)
     assert json.loads(path.read_text())["timesteps"] == 512  # 128 before the interruption + 384 after it
+    assert not (tmp_path / "interrupted.zip").exists()  # superseded by final.zip
+    assert ppo.latest_checkpoint(tmp_path) == tmp_path / "final.zip"

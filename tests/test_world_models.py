@@ -158,6 +158,10 @@ def test_local_messages_ignore_balls_out_of_reach():
     net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, ego_prior=True, local_messages=True))
     mask = net.edge_mask(torch.tensor(far, dtype=torch.float32), torch.tensor(action[:, 0]))
     assert mask[0, 0, 1] == 1 and mask[0, 0, 3] == 0 and mask[0, 3, 4] == 0
+    # a wall bounce mid-step turns the ego back onto a ball it was moving away from: still within reach
+    bounce = np.array([[8.99, 5.0, 2.0, 0.0], [4.42, 5.0, 0.6, 0.0], [2.0, 8.0, 0.0, 0.0]])
+    assert SimulatorModel(cfg).rollout(bounce[None], np.zeros((1, 1, 2)))[1][0, 0] == 1.0
+    assert net.edge_mask(torch.tensor(bounce[None], dtype=torch.float32), torch.zeros(1, 2))[0, 0, 1] == 1
 
 
 def test_time_to_contact_feature():

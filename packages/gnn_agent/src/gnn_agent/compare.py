@@ -36,19 +36,21 @@ class Row:
     seconds: float
 
 
-def _load_rows(path: Path, mode: dict) -> list[Row]:
-    """Rows finished by an earlier, interrupted run with the same plan (none if the plan changed)."""
+def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
+    """Rows and elapsed seconds of an earlier, interrupted run of the same plan in this directory."""
     if not path.is_file():
-        return []
+        return [], 0.0
     saved = json.loads(path.read_text())
     if saved.get("mode") != mode:
-        return []
-    return [Row(**r) for r in saved["rows"]]
+        raise ValueError(f"{path.parent} holds a comparison with another plan or seed ({saved.get('mode')}); "
+                         "use another --out or delete it")
+    return [Row(**r) for r in saved["rows"]], float(saved.get("elapsed_s", 0.0))
 
 
-def _save_rows(path: Path, mode: dict, rows: list[Row]) -> None:
+def _save_rows(path: Path, mode: dict, rows: list[Row], elapsed: float) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps({"mode": mode, "rows": [dataclasses.asdict(r) for r in rows]}, indent=1))
+    tmp.write_text(json.dumps({"mode": mode, "elapsed_s": elapsed, "rows": [dataclasses.asdict(r) for r in rows]},
+                              indent=1))
     os.replace(tmp, path)
 
 
@@ -71,11 +73,13 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     out.mkdir(parents=True, exist_ok=True)
     mode = {"quick": quick, "seed": seed, "plan": plan}
     rows_path = out / "rows.json"
-    rows = _load_rows(rows_path, mode)
+    rows, elapsed_before = _load_rows(rows_path, mode)
     if rows:
         log(f"continuing {out}: {len(rows)} rows already measured ({rows_path})")
+    else:  # the datasets and runs below are reused on a rerun: mark the directory with the plan now
+        _save_rows(rows_path, mode, rows, 0.0)
     done = {(r.preset, r.method, r.samples) for r in rows}
-    t_all = time.perf_counter() - sum(r.seconds for r in rows)
+    t_all = time.perf_counter() - elapsed_before
     eval_seed = 10_000 + seed  # evaluation episodes differ from every training seed
     episodes = plan["episodes"]
 
@@ -85,7 +89,7 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
                 float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))),
                 seconds_before + time.perf_counter() - t0)
         rows.append(r)
-        _save_rows(rows_path, mode, rows)
+        _save_rows(rows_path, mode, rows, time.perf_counter() - t_all)
         write_gif(out / f"{preset}-{method}-{samples}.gif", res.frames)
         log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
             f"({r.seconds:.0f} s)")
@@ -122,8 +126,11 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
             # one PPO run to the largest budget; the smaller budgets are its snapshots on the way
             run = out / "ppo" / preset
             top = max(plan["ppo"])
-            final = train_ppo(preset, top, run, seed=seed, n_envs=2, eval_freq=max(top // 20, 2_000),
-                              checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets)
+            final = run / "policy.json"
+            if not (final.is_file() and json.loads(final.read_text())["timesteps"] >= top):
+                final = train_ppo(preset, top, run, seed=seed, n_envs=2, eval_freq=max(top // 20, 2_000),
+                                  checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets,
+                                  resume=True)
             for budget in budgets:
                 path = final if budget == top else run / f"snapshot-{budget}.json"
                 meta = json.loads(path.read_text())

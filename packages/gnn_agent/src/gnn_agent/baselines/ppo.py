@@ -73,9 +73,9 @@ def train_ppo(
     as soon as that many env steps were collected (PPO's learning curve from one
     run; each snapshot's JSON records the steps and the training seconds so far).
     ``resume``: continue from the newest of ``interrupted.zip`` (written on
-    Ctrl-C) and the periodic checkpoints in ``out``, up to ``timesteps`` in all
-    (the environments start new episodes, so this is not bit-identical to an
-    uninterrupted run).
+    Ctrl-C), ``final.zip`` and the periodic checkpoints in ``out``, up to
+    ``timesteps`` in all (the environments start new episodes, so this is not
+    bit-identical to an uninterrupted run; ``train_seconds`` counts this call only).
     """
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
@@ -102,16 +102,27 @@ def train_ppo(
             self.bar.close()
 
     class Snapshots(BaseCallback):
+        """Export when a budget is collected AND trained on: at the start of the next rollout
+        (after PPO's update), which is the policy ``learn(total_timesteps=budget)`` returns."""
+
         def _on_training_start(self) -> None:
             self.todo = sorted(b for b in set(snapshots) if start < b <= timesteps)
             self.t0 = time.perf_counter()
 
-        def _on_step(self) -> bool:
+        def _export_due(self) -> None:
             while self.todo and self.num_timesteps >= self.todo[0]:
                 export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset,
                               timesteps=int(self.num_timesteps), train_seconds=time.perf_counter() - self.t0)
                 self.todo.pop(0)
+
+        def _on_rollout_start(self) -> None:
+            self._export_due()
+
+        def _on_step(self) -> bool:
             return True
+
+        def _on_training_end(self) -> None:
+            self._export_due()
 
     kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
     latest = latest_checkpoint(out) if resume else None
@@ -148,14 +159,16 @@ def train_ppo(
         venv.close()
         eval_env.close()
     model.save(out / "final")
+    (out / "interrupted.zip").unlink(missing_ok=True)  # superseded: --resume must not go back to it
     return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
                          train_seconds=seconds)
 
 
 def latest_checkpoint(out: str | os.PathLike) -> Path | None:
-    """The newest SB3 zip a run left: ``interrupted.zip`` or ``checkpoints/ppo_*_steps.zip``."""
+    """The newest SB3 zip a run left: ``interrupted.zip``, ``final.zip`` or ``checkpoints/ppo_*_steps.zip``."""
     out = Path(out)
-    found = [p for p in [out / "interrupted.zip", *out.glob("checkpoints/ppo_*_steps.zip")] if p.is_file()]
+    found = [p for p in [out / "interrupted.zip", out / "final.zip", *out.glob("checkpoints/ppo_*_steps.zip")]
+             if p.is_file()]
     return max(found, key=lambda p: p.stat().st_mtime_ns) if found else None
 
 

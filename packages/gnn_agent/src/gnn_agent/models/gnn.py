@@ -34,7 +34,8 @@ WALL_FEATURES = 4
 #: the wall gaps and times to contact are clipped at these (radii, env steps): farther is irrelevant
 MAX_WALL_GAP = 4.0
 MAX_CONTACT_TIME = 2.0
-#: box units of slack on the reach of a step for ``local_messages``
+#: box units of slack on the reach of a step for ``local_messages`` (covers the scripted
+#: balls' acceleration, at most ``ball_max_accel`` = 0.2 per step in every preset)
 LOCAL_MARGIN = 1.0
 
 
@@ -117,11 +118,12 @@ class InteractionNetwork(nn.Module):
                              persistent=False)
         self.accel_scale, self.max_ego_speed = env.ego_accel_scale, env.ego_max_speed
 
-    def commanded_velocity(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def commanded_velocity(self, state: torch.Tensor, action: torch.Tensor, always: bool = False) -> torch.Tensor:
         """(B, n, 2): the ego's velocity after its action (before any contact or wall), the
-        others' current velocities; the current velocities for every ball without ``ego_prior``."""
+        others' current velocities; the current velocities for every ball without ``ego_prior``
+        (unless ``always``)."""
         vel = state[..., 2:]
-        if not self.config.ego_prior:
+        if not (self.config.ego_prior or always):
             return vel
         if self.config.action_dim == 2:
             u = vel[:, 0] + self.accel_scale * action
@@ -159,7 +161,8 @@ class InteractionNetwork(nn.Module):
         closing = -dot / dist / self.vel_scale
         parts = [rel_p / self.half_size, rel_v / self.vel_scale, dist / self.half_size, gap, closing]
         if self.config.geometry_features:
-            parts.append(time_to_contact(rel_p, rel_v, dot, 2 * r))
+            # detached: near grazing its gradient grows like 1/sqrt(discriminant)
+            parts.append(time_to_contact(rel_p.detach(), rel_v.detach(), dot.detach(), 2 * r))
         return nodes, torch.cat(parts, dim=-1)
 
     def edge_mask(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -167,10 +170,12 @@ class InteractionNetwork(nn.Module):
         n = state.shape[1]
         mask = (1.0 - torch.eye(n, dtype=state.dtype, device=state.device)).expand(state.shape[0], n, n)
         if self.config.local_messages:
-            moving = self.commanded_velocity(state, action).detach()
+            # two balls close in by at most the sum of their path lengths in the step,
+            # whatever walls or third balls do to their directions on the way
+            speed = self.commanded_velocity(state, action, always=True).detach().norm(dim=-1)
             pos = state[..., :2].detach()
             dist = (pos[:, None] - pos[:, :, None]).norm(dim=-1)
-            reach = (moving[:, None] - moving[:, :, None]).norm(dim=-1) + LOCAL_MARGIN
+            reach = speed[:, None] + speed[:, :, None] + LOCAL_MARGIN
             mask = mask * (dist - 2 * self.ball_radius <= reach).to(state.dtype)
         return mask
 

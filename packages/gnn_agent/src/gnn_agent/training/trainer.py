@@ -164,7 +164,9 @@ def train(
     if resume and (out / "last.json").is_file():
         net, meta = load_network(out / "last.json")
         saved = meta["state"]
-        cfg = TrainConfig(**{**saved["train_config"], "max_minutes": cfg.max_minutes, "device": cfg.device})
+        # runs saved before a feature existed were trained without it
+        older = {"augment": False, "geometry_features": False, "ego_prior": False, "local_messages": False}
+        cfg = TrainConfig(**{**older, **saved["train_config"], "max_minutes": cfg.max_minutes, "device": cfg.device})
         state.update({k: saved[k] for k in ("global_step", "best_test_loss", "train_seconds")})
         log(f"resuming {out} at step {state['global_step']} (epoch {state['global_step'] // cfg.steps_per_epoch})")
     else:
@@ -199,8 +201,9 @@ def train(
     interrupted = stopped_early = False
     last_test: dict[str, Any] = {}
     t_start = time.perf_counter() - state["train_seconds"]
+    done_already = cfg.max_minutes is not None and state["train_seconds"] > 60 * cfg.max_minutes
     try:
-        while state["global_step"] < total_steps:
+        while state["global_step"] < total_steps and not done_already:
             net.train()
             gen.manual_seed(cfg.seed * 1_000_003 + state["global_step"])
             batch = train_w.sample(cfg.batch_size, cfg.rollout, gen)
