@@ -52,3 +52,13 @@ def test_evaluate_rejects_bad_input(tmp_path, capsys):
     assert "unknown policy" in capsys.readouterr().err
     assert main(["evaluate-model", "--model", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", "gnn-mpc", "--preset", "billiards", "--out", str(tmp_path)]) == 2
+    assert "no GNN for preset billiards: pass --model" in capsys.readouterr().err
+
+
+def test_evaluate_on_six_balls_defaults_to_the_continuous_model(tmp_path):
+    """avoid-crowded has no shipped model of its own: the 3-ball continuous one plans among 6 balls."""
+    assert main(["evaluate", "--policy", "gnn-mpc", "--preset", "avoid-crowded", "--episodes", "1", "--batch", "1",
+                 "--horizons", "2", "--population", "4", "--elites", "2", "--iterations", "1", "--no-gifs", "-q",
+                 "--out", str(tmp_path)]) == 0
+    assert "| gnn-mpc | 2 | 1 |" in (tmp_path / "table.md").read_text()

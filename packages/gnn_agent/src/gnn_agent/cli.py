@@ -98,7 +98,10 @@ def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
     if name == "gt-mpc":
         model = SimulatorModel(preset, ball_policy=args.ball_policy, seed=args.seed)
     else:
-        source = args.model or preset
+        # without --model: the shipped model of the preset, or the one for its action mode (any ball count)
+        source = args.model or (preset if preset in PRETRAINED else f"avoid-{get_config(preset).action_mode}")
+        if source not in PRETRAINED and not Path(source).exists():
+            raise ValueError(f"no GNN for preset {preset}: pass --model (a run directory or checkpoint .json)")
         model = load_model(pretrained_path(source) if source in PRETRAINED else source)
         if model.config.action_mode != get_config(preset).action_mode:
             raise ValueError(f"model {source} was trained for {model.config.action_mode} actions, "
