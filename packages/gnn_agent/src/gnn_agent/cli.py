@@ -171,6 +171,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _episode_output_args(parser: argparse.ArgumentParser, out: str) -> None:
+    """The batching, seeding and output options shared by `evaluate` and `ppo eval`."""
+    parser.add_argument("--batch", type=_positive_int, default=10, help="environments planned side by side (K)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=out)
+    parser.add_argument("--no-gifs", action="store_true")
+    parser.add_argument("-q", "--quiet", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnn-agent", description="GNN world models and planners for billiards-env")
     parser.add_argument("--version", action="version", version=f"gnn-agent {__version__}")
@@ -225,11 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev2.add_argument("--iterations", type=_positive_int, default=3)
     ev2.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev2.add_argument("--ppo-model", help="policy.json of a PPO run (for --policy ppo)")
-    ev2.add_argument("--batch", type=_positive_int, default=10, help="environments planned side by side (K)")
-    ev2.add_argument("--seed", type=int, default=0)
-    ev2.add_argument("--out", default="reports/evaluate")
-    ev2.add_argument("--no-gifs", action="store_true")
-    ev2.add_argument("-q", "--quiet", action="store_true")
+    _episode_output_args(ev2, "reports/evaluate")
     ev2.set_defaults(func=cmd_evaluate)
 
     ppo = sub.add_parser("ppo", help="the PPO baseline (stable-baselines3)")
@@ -254,11 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--preset", default="avoid-continuous")
     pe.add_argument("--ball-policy", default="passive", choices=["passive", "random", "chaser"])
     pe.add_argument("--episodes", type=_positive_int, default=100)
-    pe.add_argument("--batch", type=_positive_int, default=10)
-    pe.add_argument("--seed", type=int, default=0)
-    pe.add_argument("--out", default="reports/ppo-eval")
-    pe.add_argument("--no-gifs", action="store_true")
-    pe.add_argument("-q", "--quiet", action="store_true")
+    _episode_output_args(pe, "reports/ppo-eval")
     pe.set_defaults(func=cmd_ppo_eval)
 
     cmp_ = sub.add_parser("compare", help="PPO vs MPC: collision rate against environment samples")
