@@ -164,6 +164,36 @@ def test_local_messages_ignore_balls_out_of_reach():
     assert net.edge_mask(torch.tensor(bounce[None], dtype=torch.float32), torch.zeros(1, 2))[0, 0, 1] == 1
 
 
+def test_gathered_edges_match_the_dense_all_pairs_computation():
+    """The network gathers only the masked pairs into a flat edge list; it must equal the
+    plain dense (B, n, n) computation with masked messages (receiver/sender not swapped)."""
+    torch.manual_seed(3)
+    for local in (True, False):
+        cfg = get_config("avoid-crowded")
+        net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, geometry_features=True, ego_prior=True,
+                                           local_messages=local))
+        with torch.no_grad():
+            for p in net.parameters():
+                p.normal_(0.0, 0.3)  # break the zero-init output layers' symmetry
+        state = torch.tensor(random_states(6, 8, seed=4), dtype=torch.float32)
+        action = torch.rand(8, 2) * 2 - 1
+        with torch.no_grad():
+            delta, logits, moving = net.outputs(state, action)
+            mask = net.edge_mask(state, action)
+            assert local == bool((~mask & ~torch.eye(6, dtype=torch.bool)).any())  # some pairs out of reach
+            nodes = net.node_features(state, action, moving)
+            pos = state[..., :2]
+            edges = net.edge_features(pos[:, None] - pos[:, :, None], moving[:, None] - moving[:, :, None])
+            pre = net.w_recv(nodes)[:, :, None] + net.w_send(nodes)[:, None] + net.w_edge(edges)
+            msg = net.edge_mlp(torch.relu(pre))  # (B, receiver i, sender j, H)
+            dense = net.node_mlp(torch.cat([nodes, (msg * mask[..., None]).sum(2)], dim=-1))
+            dense_logits = torch.where(mask[:, 0, 1:], net.contact_mlp(msg[:, 0, 1:]).squeeze(-1),
+                                       torch.tensor(-30.0))
+        torch.testing.assert_close(delta, dense, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(logits, dense_logits, atol=1e-5, rtol=1e-5)
+        assert delta.abs().max() > 0.1 and dense_logits.std() > 0.1
+
+
 def test_time_to_contact_feature():
     from gnn_agent.models.gnn import MAX_CONTACT_TIME, time_to_contact
 

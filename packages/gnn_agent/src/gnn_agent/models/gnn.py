@@ -1,4 +1,4 @@
-"""Action-conditioned GNN dynamics: a dense all-pairs interaction network.
+"""Action-conditioned GNN dynamics: an interaction network over the pairs of balls.
 
 Nodes are balls. Node inputs: the normalized state [x, y, vx, vy], an ego
 flag, and the ego action (zeros on the other nodes). Edge inputs for the
@@ -6,11 +6,14 @@ pair (i <- j): relative position, relative velocity, distance, the gap
 between the two surfaces and the closing speed. The first edge layer is
 factored, ``W_a x_i + W_b x_j + W_c e_ij``, so it costs O(n) node matmuls
 plus one small edge matmul instead of one on concatenated pair features.
-Messages are summed over senders; a node MLP predicts, normalized, each
-ball's velocity change and a correction to free flight of its position; a contact head turns each ego edge into a logit, and
-the per-step contact probability is the noisy-or over the other balls:
-``p = 1 - prod_j (1 - sigmoid(l_j))``. Nothing depends on the number of
-balls, so a model trained with 3 balls runs on 6.
+Every ordered pair is an edge (dense), or with ``local_messages`` only the
+pairs that can touch within the step; either way the edges are gathered into
+one flat list, so the edge MLP runs only on them. Messages are summed over
+senders; a node MLP predicts, normalized, each ball's velocity change and a
+correction to free flight of its position; a contact head turns each ego edge
+into a logit, and the per-step contact probability is the noisy-or over the
+other balls: ``p = 1 - prod_j (1 - sigmoid(l_j))``. Nothing depends on the
+number of balls, so a model trained with 3 balls runs on 6.
 """
 
 from __future__ import annotations
@@ -90,7 +93,7 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
 
 
 class InteractionNetwork(nn.Module):
-    """One round of dense message passing; predicts normalized deltas and contact logits."""
+    """One round of message passing; predicts normalized deltas and contact logits."""
 
     def __init__(self, config: GNNConfig) -> None:
         super().__init__()
@@ -134,8 +137,8 @@ class InteractionNetwork(nn.Module):
         return torch.cat([u[:, None], vel[:, 1:]], dim=1)
 
     # -------------------------------------------------------------- features
-    def features(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """state (B, n, 4) raw, action (B, A) -> node (B, n, F), edge (B, n, n, E) features."""
+    def node_features(self, state: torch.Tensor, action: torch.Tensor, moving: torch.Tensor) -> torch.Tensor:
+        """state (B, n, 4) raw, action (B, A), velocities ``moving`` (B, n, 2) -> nodes (B, n, F)."""
         b, n, _ = state.shape
         pos = (state[..., :2] - self.half_size) / self.half_size
         vel = state[..., 2:] / self.vel_scale
@@ -144,17 +147,17 @@ class InteractionNetwork(nn.Module):
         act = torch.zeros(b, n, self.config.action_dim, dtype=state.dtype, device=state.device)
         act[:, 0] = action / self.action_scale
         parts = [pos, vel, ego, act]
-        moving = self.commanded_velocity(state, action)
         if self.config.ego_prior:
             parts.append(moving / self.vel_scale)
-        r = self.ball_radius
         if self.config.geometry_features:
-            p = state[..., :2]
+            r, p = self.ball_radius, state[..., :2]
             walls = torch.cat([p - r, self.box_size - r - p], dim=-1) / r
             parts.append(walls.clamp(0.0, MAX_WALL_GAP))
-        nodes = torch.cat(parts, dim=-1)
-        rel_p = state[:, None, :, :2] - state[:, :, None, :2]  # (B, i, j, 2): j relative to i
-        rel_v = moving[:, None, :] - moving[:, :, None]
+        return torch.cat(parts, dim=-1)
+
+    def edge_features(self, rel_p: torch.Tensor, rel_v: torch.Tensor) -> torch.Tensor:
+        """Position and velocity of each sender relative to its receiver, (E, 2) each -> (E, F)."""
+        r = self.ball_radius
         dist = torch.sqrt((rel_p**2).sum(-1, keepdim=True) + 1e-9)
         gap = (dist - 2 * r) / r
         dot = (rel_p * rel_v).sum(-1, keepdim=True)
@@ -163,34 +166,53 @@ class InteractionNetwork(nn.Module):
         if self.config.geometry_features:
             # detached: near grazing its gradient grows like 1/sqrt(discriminant)
             parts.append(time_to_contact(rel_p.detach(), rel_v.detach(), dot.detach(), 2 * r))
-        return nodes, torch.cat(parts, dim=-1)
+        return torch.cat(parts, dim=-1)
 
-    def edge_mask(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """(B, n, n) 1 where j may send to i: i != j and, with ``local_messages``, within reach."""
-        n = state.shape[1]
-        mask = (1.0 - torch.eye(n, dtype=state.dtype, device=state.device)).expand(state.shape[0], n, n)
+    def edge_mask(self, state: torch.Tensor, action: torch.Tensor, commanded: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, n, n) bool, True where j sends to i: i != j and, with ``local_messages``, within reach.
+
+        ``commanded`` is ``commanded_velocity(state, action, always=True)`` if already at hand."""
+        b, n = state.shape[:2]
+        mask = ~torch.eye(n, dtype=torch.bool, device=state.device).expand(b, n, n)
         if self.config.local_messages:
             # two balls close in by at most the sum of their path lengths in the step,
             # whatever walls or third balls do to their directions on the way
-            speed = self.commanded_velocity(state, action, always=True).detach().norm(dim=-1)
+            if commanded is None:
+                commanded = self.commanded_velocity(state, action, always=True)
+            speed = commanded.detach().norm(dim=-1)
             pos = state[..., :2].detach()
             dist = (pos[:, None] - pos[:, :, None]).norm(dim=-1)
             reach = speed[:, None] + speed[:, :, None] + LOCAL_MARGIN
-            mask = mask * (dist - 2 * self.ball_radius <= reach).to(state.dtype)
+            mask = mask & (dist - 2 * self.ball_radius <= reach)
         return mask
+
+    def outputs(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1), and the velocities
+        the deltas correct (B, n, 2): see :meth:`commanded_velocity`.
+
+        Messages are computed only for the pairs in :meth:`edge_mask`, gathered into one flat
+        list of edges (cheaper than all n x n pairs, most of which are out of reach)."""
+        b, n, _ = state.shape
+        commanded = self.commanded_velocity(state, action, always=True)
+        moving = commanded if self.config.ego_prior else state[..., 2:]
+        nodes = self.node_features(state, action, moving)
+        batch, recv, send = self.edge_mask(state, action, commanded).nonzero(as_tuple=True)
+        flat_r, flat_s = batch * n + recv, batch * n + send
+        pos, vel = state[..., :2].reshape(b * n, 2), moving.reshape(b * n, 2)
+        edges = self.edge_features(pos[flat_s] - pos[flat_r], vel[flat_s] - vel[flat_r])
+        h = self.config.hidden
+        pre = self.w_recv(nodes).reshape(b * n, h)[flat_r] + self.w_send(nodes).reshape(b * n, h)[flat_s]
+        msg = self.edge_mlp(torch.relu(pre + self.w_edge(edges)))  # (E, H), message j -> i
+        agg = msg.new_zeros(b * n, h).index_add(0, flat_r, msg).reshape(b, n, h)
+        delta = self.node_mlp(torch.cat([nodes, agg], dim=-1))
+        ego = recv == 0  # edges ego <- j; pairs out of reach get logit -30 (p ~ 1e-13)
+        logits = torch.full((b, n - 1), -30.0, dtype=state.dtype, device=state.device)
+        logits = logits.index_put((batch[ego], send[ego] - 1), self.contact_mlp(msg[ego]).squeeze(-1))
+        return delta, logits, moving
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
-        nodes, edges = self.features(state, action)
-        pre = self.w_recv(nodes)[:, :, None] + self.w_send(nodes)[:, None, :] + self.w_edge(edges)
-        msg = self.edge_mlp(torch.relu(pre))  # (B, i, j, H)
-        mask = self.edge_mask(state, action)
-        agg = (msg * mask[..., None]).sum(2)
-        delta = self.node_mlp(torch.cat([nodes, agg], dim=-1))
-        logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)  # edges ego <- j
-        if self.config.local_messages:
-            logits = torch.where(mask[:, 0, 1:] > 0, logits, torch.full_like(logits, -30.0))
-        return delta, logits
+        return self.outputs(state, action)[:2]
 
     def node_std(self, n: int) -> torch.Tensor:
         """(n, 4) std of the targets of each node: the ego's row, then the others'."""
@@ -207,9 +229,9 @@ class InteractionNetwork(nn.Module):
         (with ``ego_prior``, the ego's commanded one), so that free flight
         (c = 0) is the default and only contacts and walls need a correction.
         """
-        delta, logits = self(state, action)
+        delta, logits, moving = self.outputs(state, action)
         out = delta * self.node_std(state.shape[1]) + self.node_mean(state.shape[1])
-        vel = self.commanded_velocity(state, action) + out[..., 2:]
+        vel = moving + out[..., 2:]
         pos = state[..., :2] + vel + out[..., :2]
         pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
         nxt = torch.cat([pos, vel], dim=-1)
@@ -254,7 +276,7 @@ class GNNWorldModel:
     def action_dim(self) -> int:
         return self.net.config.action_dim
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         states, actions = check_rollout_args(self, states, actions)
         s = torch.as_tensor(states, dtype=torch.float32, device=self.device)
