@@ -177,21 +177,25 @@ def test_gathered_edges_match_the_dense_all_pairs_computation():
                 p.normal_(0.0, 0.3)  # break the zero-init output layers' symmetry
         state = torch.tensor(random_states(6, 8, seed=4), dtype=torch.float32)
         action = torch.rand(8, 2) * 2 - 1
-        with torch.no_grad():
-            delta, logits, moving = net.outputs(state, action)
-            mask = net.edge_mask(state, action)
-            assert local == bool((~mask & ~torch.eye(6, dtype=torch.bool)).any())  # some pairs out of reach
-            nodes = net.node_features(state, action, moving)
-            pos = state[..., :2]
-            edges = net.edge_features(pos[:, None] - pos[:, :, None], moving[:, None] - moving[:, :, None])
-            pre = net.w_recv(nodes)[:, :, None] + net.w_send(nodes)[:, None] + net.w_edge(edges)
-            msg = net.edge_mlp(torch.relu(pre))  # (B, receiver i, sender j, H)
-            dense = net.node_mlp(torch.cat([nodes, (msg * mask[..., None]).sum(2)], dim=-1))
-            dense_logits = torch.where(mask[:, 0, 1:], net.contact_mlp(msg[:, 0, 1:]).squeeze(-1),
-                                       torch.tensor(-30.0))
+        delta, logits, moving = net.outputs(state, action)
+        (delta.square().sum() + logits.sum()).backward()
+        grads = [p.grad.clone() for p in net.parameters()]
+        net.zero_grad()
+        mask = net.edge_mask(state, action)
+        assert local == bool((~mask & ~torch.eye(6, dtype=torch.bool)).any())  # some pairs out of reach
+        nodes = net.node_features(state, action, moving)
+        pos = state[..., :2]
+        edges = net.edge_features(pos[:, None] - pos[:, :, None], moving[:, None] - moving[:, :, None])
+        pre = net.w_recv(nodes)[:, :, None] + net.w_send(nodes)[:, None] + net.w_edge(edges)
+        msg = net.edge_mlp(torch.relu(pre))  # (B, receiver i, sender j, H)
+        dense = net.node_mlp(torch.cat([nodes, (msg * mask[..., None]).sum(2)], dim=-1))
+        dense_logits = torch.where(mask[:, 0, 1:], net.contact_mlp(msg[:, 0, 1:]).squeeze(-1), torch.tensor(-30.0))
         torch.testing.assert_close(delta, dense, atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(logits, dense_logits, atol=1e-5, rtol=1e-5)
         assert delta.abs().max() > 0.1 and dense_logits.std() > 0.1
+        (dense.square().sum() + dense_logits.sum()).backward()  # training sees the same gradients
+        for g, p in zip(grads, net.parameters(), strict=True):
+            torch.testing.assert_close(g, p.grad, atol=1e-4, rtol=1e-4)
 
 
 def test_time_to_contact_feature():

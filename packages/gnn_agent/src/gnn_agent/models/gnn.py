@@ -203,10 +203,12 @@ class InteractionNetwork(nn.Module):
         h = self.config.hidden
         pre = self.w_recv(nodes).reshape(b * n, h)[flat_r] + self.w_send(nodes).reshape(b * n, h)[flat_s]
         msg = self.edge_mlp(torch.relu(pre + self.w_edge(edges)))  # (E, H), message j -> i
-        agg = msg.new_zeros(b * n, h).index_add(0, flat_r, msg).reshape(b, n, h)
+        # sum over senders through a dense (B n, n, H) scatter: deterministic on every device
+        # (index_add is not on CUDA) and the same summation order as the dense layout
+        agg = msg.new_zeros(b * n, n, h).index_put((flat_r, send), msg).sum(1).reshape(b, n, h)
         delta = self.node_mlp(torch.cat([nodes, agg], dim=-1))
         ego = recv == 0  # edges ego <- j; pairs out of reach get logit -30 (p ~ 1e-13)
-        logits = torch.full((b, n - 1), -30.0, dtype=state.dtype, device=state.device)
+        logits = torch.full((b, n - 1), -30.0, dtype=msg.dtype, device=state.device)
         logits = logits.index_put((batch[ego], send[ego] - 1), self.contact_mlp(msg[ego]).squeeze(-1))
         return delta, logits, moving
 
