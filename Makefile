@@ -43,7 +43,7 @@ pretrained: $(STAMP)
 	  $(VENV)/bin/billiards-env generate --preset $$p --no-images --out data/$$p-states -q; done
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/gnn-agent train --data data/$$p-states --out runs/pretrained-$$p --epochs 40 \
-	    --steps-per-epoch 600 --batch-size 256 --rollout 1 --max-minutes 10 --threads 1 -q & done; wait
+	    --steps-per-epoch 1000 --batch-size 256 --rollout 1 --max-minutes 10 --threads 1 -q & done; wait
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pretrained-$$p --name $$p; done
 

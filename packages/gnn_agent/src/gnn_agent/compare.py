@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+# GNN training: 40 epochs of gnn_epoch_steps batches of 256, capped at gnn_minutes (the full plan
+# trains as long as `make pretrained` does for the shipped models)
 QUICK = {"ppo": [10_000, 30_000], "gnn": [10_000, 30_000], "episodes": 10, "gnn_minutes": 0.5, "gt_population": 16,
-         "gt_iterations": 1}
+         "gt_iterations": 1}  # gnn_epoch_steps: 600 (left out so that earlier quick runs continue)
 FULL = {"ppo": [20_000, 100_000, 300_000, 1_000_000], "gnn": [10_000, 30_000, 100_000], "episodes": 100,
-        "gnn_minutes": 10.0, "gt_population": 64, "gt_iterations": 3}
+        "gnn_minutes": 10.0, "gnn_epoch_steps": 1000, "gt_population": 64, "gt_iterations": 3}
 PRESETS = ("avoid-continuous", "avoid-discrete")
 
 
@@ -115,8 +117,8 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
                                            workers=2)
                     datasets.save(ds, data / f"{split}.npz")
             run = out / "runs" / f"{preset}-{size}"
-            tc = TrainConfig(epochs=40, steps_per_epoch=600, batch_size=256, rollout=1, eval_windows=500,
-                             max_minutes=plan["gnn_minutes"], seed=seed)
+            tc = TrainConfig(epochs=40, steps_per_epoch=plan.get("gnn_epoch_steps", 600), batch_size=256, rollout=1,
+                             eval_windows=500, max_minutes=plan["gnn_minutes"], seed=seed)
             result = train(data, run, tc, resume=True, progress=False, gifs=0, log=lambda s: None)
             if result["interrupted"]:
                 raise KeyboardInterrupt
