@@ -1,6 +1,7 @@
 """The PPO baseline: trains, saves, loads, and runs through the common evaluation."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -74,9 +75,17 @@ def test_ppo_resume_continues_from_the_interrupted_checkpoint(tmp_path, monkeypa
         train_ppo("avoid-discrete", 512, tmp_path, n_envs=1, eval_freq=10_000, progress=False, ppo_kwargs=small)
     monkeypatch.setattr(PPO, "learn", original)
     assert (tmp_path / "interrupted.zip").is_file() and not (tmp_path / "policy.json").exists()
-    assert PPO.load(tmp_path / "interrupted.zip").num_timesteps == 128
+    interrupted = PPO.load(tmp_path / "interrupted.zip")
+    assert interrupted.num_timesteps == 128 and interrupted.train_seconds > 0
+    interrupted.train_seconds = 1000.0  # as if the first call had taken 1000 s
+    interrupted.save(tmp_path / "interrupted")
+    t0 = time.perf_counter()
     path = train_ppo("avoid-discrete", 512, tmp_path, n_envs=1, eval_freq=10_000, progress=False, ppo_kwargs=small,
                      resume=True)
-    assert json.loads(path.read_text())["timesteps"] == 512  # 128 before the interruption + 384 after it
+    meta = json.loads(path.read_text())
+    assert meta["timesteps"] == 512  # 128 before the interruption + 384 after it
+    # the training time counts both calls: the first call's seconds carry over in the zip
+    assert 1000.0 < meta["train_seconds"] < 1000.0 + (time.perf_counter() - t0)
+    assert PPO.load(tmp_path / "final.zip").train_seconds == pytest.approx(meta["train_seconds"])
     assert not (tmp_path / "interrupted.zip").exists()  # superseded by final.zip
     assert ppo.latest_checkpoint(tmp_path) == tmp_path / "final.zip"

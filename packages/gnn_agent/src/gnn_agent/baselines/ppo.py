@@ -75,7 +75,8 @@ def train_ppo(
     ``resume``: continue from the newest of ``interrupted.zip`` (written on
     Ctrl-C), ``final.zip`` and the periodic checkpoints in ``out``, up to
     ``timesteps`` in all (the environments start new episodes, so this is not
-    bit-identical to an uninterrupted run; ``train_seconds`` counts this call only).
+    bit-identical to an uninterrupted run). ``train_seconds`` counts every call that
+    led to the policy: it travels in the SB3 zips as the model attribute ``train_seconds``.
     """
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
@@ -86,6 +87,18 @@ def train_ppo(
     out.mkdir(parents=True, exist_ok=True)
     venv = make_vec_env(preset, n_envs, seed, ball_policy)
     eval_env = make_vec_env(preset, 1, seed + 10_000, ball_policy)
+
+    clock = {"before": 0.0, "t0": time.perf_counter()}
+
+    def seconds() -> float:
+        return clock["before"] + time.perf_counter() - clock["t0"]
+
+    class Clock(BaseCallback):
+        """Keeps ``model.train_seconds`` current, so that every checkpoint zip carries it."""
+
+        def _on_step(self) -> bool:
+            self.model.train_seconds = seconds()
+            return True
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:
@@ -107,12 +120,11 @@ def train_ppo(
 
         def _on_training_start(self) -> None:
             self.todo = sorted(b for b in set(snapshots) if start < b <= timesteps)
-            self.t0 = time.perf_counter()
 
         def _export_due(self) -> None:
             while self.todo and self.num_timesteps >= self.todo[0]:
                 export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset,
-                              timesteps=int(self.num_timesteps), train_seconds=time.perf_counter() - self.t0)
+                              timesteps=int(self.num_timesteps), train_seconds=seconds())
                 self.todo.pop(0)
 
         def _on_rollout_start(self) -> None:
@@ -135,7 +147,9 @@ def train_ppo(
         model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
                     tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
     start = int(model.num_timesteps)
+    clock["before"] = float(getattr(model, "train_seconds", 0.0)) if latest is not None else 0.0
     callbacks = [
+        Clock(),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0),
         CheckpointCallback(save_freq=max(checkpoint_freq // n_envs, 1), save_path=str(out / "checkpoints"),
@@ -147,10 +161,11 @@ def train_ppo(
         with warnings.catch_warnings():
             # a 1-process evaluation env beside the SubprocVecEnv is intended
             warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
-            t0 = time.perf_counter()
+            clock["t0"] = time.perf_counter()
             model.learn(total_timesteps=max(timesteps - start, 0), callback=callbacks, reset_num_timesteps=start == 0)
-            seconds = time.perf_counter() - t0
+            model.train_seconds = seconds()
     except KeyboardInterrupt:
+        model.train_seconds = seconds()
         model.save(out / "interrupted")
         print(f"interrupted at step {model.num_timesteps:,}: saved {out / 'interrupted.zip'}; "
               "continue with --resume")
@@ -161,7 +176,7 @@ def train_ppo(
     model.save(out / "final")
     (out / "interrupted.zip").unlink(missing_ok=True)  # superseded: --resume must not go back to it
     return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
-                         train_seconds=seconds)
+                         train_seconds=model.train_seconds)
 
 
 def latest_checkpoint(out: str | os.PathLike) -> Path | None:
