@@ -47,6 +47,18 @@ def test_evaluate_writes_table_csv_plot_and_gifs(tmp_path, capsys):
     assert f"report: {out / 'table.md'}" in capsys.readouterr().out
 
 
+def test_evaluate_with_mcts(tmp_path, capsys):
+    """--planner mcts: the horizon is the tree depth; MCTS on a continuous preset is a clean error."""
+    assert main(["evaluate", "--policy", "gt-mpc", "--preset", "avoid-discrete", "--planner", "mcts", "--episodes", "1",
+                 "--batch", "1", "--horizons", "2", "--expansions", "2", "--rollout-steps", "1", "--no-gifs", "-q",
+                 "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "table.md").read_text()
+    assert "planner mcts" in table and "| gt-mpc | 2 | 1 |" in table
+    assert main(["evaluate", "--policy", "gt-mpc", "--preset", "avoid-continuous", "--planner", "mcts",
+                 "--episodes", "1", "--out", str(tmp_path)]) == 2
+    assert "discrete" in capsys.readouterr().err
+
+
 def test_evaluate_rejects_bad_input(tmp_path, capsys):
     assert main(["evaluate", "--policy", "oracle", "--out", str(tmp_path)]) == 2
     assert "unknown policy" in capsys.readouterr().err

@@ -106,9 +106,11 @@ def make_policy(name: str, preset: str, horizon: int, args: argparse.Namespace):
         if model.config.action_mode != get_config(preset).action_mode:
             raise ValueError(f"model {source} was trained for {model.config.action_mode} actions, "
                              f"preset {preset} has {get_config(preset).action_mode}")
-    kwargs = {"horizon": horizon}
-    if args.planner == "cem":
-        kwargs.update(population=args.population, elites=args.elites, iterations=args.iterations)
+    if args.planner == "mcts":  # the horizon is the depth of the tree
+        kwargs = {"depth": horizon, "expansions": args.expansions, "rollout_steps": args.rollout_steps}
+    else:
+        kwargs = {"horizon": horizon, "population": args.population, "elites": args.elites,
+                  "iterations": args.iterations}
     return MPCPolicy(model, args.planner, seed=args.seed, **kwargs)
 
 
@@ -227,11 +229,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev2.add_argument("--preset", default="avoid-continuous")
     ev2.add_argument("--ball-policy", default="passive", choices=["passive", "random", "chaser"])
     ev2.add_argument("--episodes", type=_positive_int, default=100)
-    ev2.add_argument("--horizons", default="10", help="comma-separated planning horizons, e.g. 10,20,50")
-    ev2.add_argument("--planner", default="cem", choices=["cem", "mcts"])
-    ev2.add_argument("--population", type=_positive_int, default=64)
-    ev2.add_argument("--elites", type=_positive_int, default=8)
-    ev2.add_argument("--iterations", type=_positive_int, default=3)
+    ev2.add_argument("--horizons", default="10",
+                     help="comma-separated planning horizons, e.g. 10,20,50 (MCTS: the depth of its tree)")
+    ev2.add_argument("--planner", default="cem", choices=["cem", "mcts"], help="mcts: discrete presets only")
+    ev2.add_argument("--population", type=_positive_int, default=64, help="CEM")
+    ev2.add_argument("--elites", type=_positive_int, default=8, help="CEM")
+    ev2.add_argument("--iterations", type=_positive_int, default=3, help="CEM")
+    ev2.add_argument("--expansions", type=_positive_int, default=100, help="MCTS: expansions per decision")
+    ev2.add_argument("--rollout-steps", type=int, default=20, help="MCTS: random-rollout steps from each new leaf")
     ev2.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev2.add_argument("--ppo-model", help="policy.json of a PPO run (for --policy ppo)")
     _episode_output_args(ev2, "reports/evaluate")
