@@ -22,7 +22,10 @@ def test_efficiency_ratio():
             compare.Row("p", "ppo", 300_000, 0.009, 0.0, 0), compare.Row("p", "ppo", 1_000_000, 0.005, 0.0, 0)]
     assert compare.efficiency(rows, "p") == "PPO needed 300,000 samples to match GNN-MPC@100,000: 3.0x"
     rows = rows[:2]
-    assert compare.efficiency(rows, "p").endswith("within 20,000 samples (ratio > 0.2x)")
+    assert compare.efficiency(rows, "p").endswith("within 20,000 samples; GNN-MPC@100,000 (0.0100) already "
+                                                  "beats PPO@20,000 (0.2000): ratio > 0.2x")
+    rows += [compare.Row("p", "gnn-mpc", 10_000, 0.05, 0.0, 0), compare.Row("p", "gnn-mpc", 1_000, 0.3, 0.0, 0)]
+    assert compare.efficiency(rows, "p").endswith("GNN-MPC@10,000 (0.0500) already beats PPO@20,000 (0.2000): ratio > 2.0x")
 
 
 def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):

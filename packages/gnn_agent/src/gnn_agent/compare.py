@@ -149,8 +149,12 @@ def efficiency(rows: list[Row], preset: str) -> str:
     ref = max(gnn, key=lambda r: r.samples)
     match = next((r for r in ppo if r.rate <= ref.rate), None)
     if match is None:
-        return (f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.rate:.4f}) within {ppo[-1].samples:,} samples "
-                f"(ratio > {ppo[-1].samples / ref.samples:.1f}x)")
+        # the smallest dataset whose GNN-MPC already beats PPO's largest budget bounds the ratio
+        last = ppo[-1]
+        beat = min((r for r in gnn if r.rate < last.rate), key=lambda r: r.samples)
+        return (f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.rate:.4f}) within {last.samples:,} samples; "
+                f"GNN-MPC@{beat.samples:,} ({beat.rate:.4f}) already beats PPO@{last.samples:,} ({last.rate:.4f}): "
+                f"ratio > {last.samples / beat.samples:.1f}x")
     return f"PPO needed {match.samples:,} samples to match GNN-MPC@{ref.samples:,}: {match.samples / ref.samples:.1f}x"
 
 
