@@ -23,10 +23,19 @@ def tiny_data(tmp_path_factory):
 
 
 def small_net(preset="avoid-continuous", hidden=32, seed=0, geometry=True):
+    """``geometry``: every optional feature of the network on (the trainer's defaults), else none."""
     torch.manual_seed(seed)
     cfg = get_config(preset)
     return InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=hidden, action_dim=9 if preset == "avoid-discrete" else 2,
-                                        geometry_features=geometry))
+                                        geometry_features=geometry, ego_prior=geometry, local_messages=geometry,
+                                        wall_prior=geometry, ego_stop=geometry))
+
+
+def zero_output(net):
+    with torch.no_grad():
+        net.node_mlp[-1].weight.zero_()
+        net.node_mlp[-1].bias.zero_()
+    return net
 
 
 def random_states(n_balls, b, seed=0):
@@ -119,11 +128,8 @@ def test_ego_prior_is_the_envs_action_rule(preset):
     it equals the true simulator wherever the ego meets no ball and no wall."""
     cfg = get_config(preset)
     discrete = cfg.action_mode == "discrete"
-    net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2,
-                                       ego_prior=True, geometry_features=True))
-    with torch.no_grad():
-        net.node_mlp[-1].weight.zero_()
-        net.node_mlp[-1].bias.zero_()
+    net = zero_output(InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2,
+                                                   ego_prior=True, geometry_features=True)))
     rng = np.random.default_rng(3)
     b = 50
     states = np.zeros((b, 3, 4))
@@ -135,11 +141,83 @@ def test_ego_prior_is_the_envs_action_rule(preset):
     truth, contact = SimulatorModel(cfg).rollout(states, actions)
     assert not contact.any()
     np.testing.assert_allclose(pred, truth, atol=1e-5)
-    plain = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2))
-    with torch.no_grad():
-        plain.node_mlp[-1].weight.zero_()
-        plain.node_mlp[-1].bias.zero_()
+    plain = zero_output(InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2)))
     assert np.abs(GNNWorldModel(plain).rollout(states, actions)[0] - truth).max() > 0.1  # the prior is what did it
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
+def test_wall_prior_is_free_flight_with_wall_bounces(preset):
+    """With zero network output, the wall-prior model bounces every ball off the walls as the
+    simulator does (the ego within one substep of its path, STOVE's rule)."""
+    cfg = get_config(preset)
+    discrete = cfg.action_mode == "discrete"
+    rng = np.random.default_rng(5)
+    b = 60
+    states = np.zeros((b, 3, 4))
+    # every ball starts within reach of a wall and heads for it, far from the others
+    states[:, 0, :2] = rng.uniform([1.1, 4.5], [1.6, 5.5], size=(b, 2))
+    states[:, 1, :2] = rng.uniform([8.5, 8.5], [8.9, 8.9], size=(b, 2))
+    states[:, 2, :2] = rng.uniform([8.4, 1.1], [8.9, 1.5], size=(b, 2))
+    states[:, 1, 2:] = rng.uniform(0.3, 0.6, size=(b, 2))
+    states[:, 2, 2:] = rng.uniform([0.3, -0.6], [0.6, -0.3], size=(b, 2))
+    if discrete:
+        from billiards_env.physics import DISCRETE_DIRECTIONS
+
+        left = int(np.flatnonzero((DISCRETE_DIRECTIONS == [-1.0, 0.0]).all(1))[0])
+        actions = one_hot(np.full((b, 1), left))
+    else:
+        states[:, 0, 2:] = rng.uniform([-1.9, -0.3], [-1.0, 0.3], size=(b, 2))
+        actions = np.zeros((b, 1, 2), np.float32)
+    truth, contact = SimulatorModel(cfg).rollout(states, actions)
+    assert not contact.any()
+    for wall_prior in (True, False):
+        net = zero_output(InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2,
+                                                       ego_prior=True, wall_prior=wall_prior)))
+        pred, _ = GNNWorldModel(net).rollout(states, actions)
+        err = np.abs(pred - truth)[:, 0]
+        if wall_prior:
+            # velocities exact; positions within two substeps of travel (the ego's reflection
+            # and pymunk's wall contacts are resolved at substep resolution)
+            np.testing.assert_allclose(pred[..., 2:], truth[..., 2:], atol=1e-6)
+            substep = np.linalg.norm(truth[:, 0, :, 2:], axis=-1) / cfg.substeps
+            assert (np.linalg.norm(err[..., :2], axis=-1) <= 2 * substep + 1e-6).all()
+            assert np.linalg.norm(err[..., :2], axis=-1).max() > 1e-4  # (so the bound is what is tested)
+        else:
+            assert err[:, :, 2:].max() > 0.5  # without the prior the walls are left to the network
+
+
+@torch.no_grad()
+def test_ego_stop_branch_follows_the_contact_probability():
+    """With ego_stop the ego's next state mixes free flight and a stop by q: the contact head's
+    probability, or in training the recorded contact."""
+    cfg = get_config("avoid-continuous")
+    net = zero_output(InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, ego_prior=True, wall_prior=True,
+                                                   local_messages=True, ego_stop=True)))
+    state = torch.tensor([[[5.0, 5.0, 1.0, 0.0], [7.3, 5.0, 0.0, 0.0], [2.0, 8.0, 0.0, 0.0]]])
+    action = torch.tensor([[0.4, 0.0]])  # commanded velocity (1.2, 0)
+    free, _ = net.step(state, action, torch.zeros(1))
+    np.testing.assert_allclose(free[0, 0].numpy(), [6.2, 5.0, 1.2, 0.0], atol=1e-6)
+    stopped, _ = net.step(state, action, torch.ones(1))  # zero output: tau = 1/2
+    np.testing.assert_allclose(stopped[0, 0].numpy(), [5.6, 5.0, 0.0, 0.0], atol=1e-6)
+    torch.testing.assert_close(stopped[:, 1:], free[:, 1:])  # the other balls do not mix
+    net.contact_mlp[-1].bias.fill_(30.0)  # the head is sure of a contact with every ball in reach
+    sure, log_nc = net.step(state, action)
+    assert float(log_nc[0]) < -20
+    torch.testing.assert_close(sure, stopped)
+    net.contact_mlp[-1].bias.fill_(0.0)
+    net.contact_mlp[-1].weight.zero_()  # p = 1/2 for ball 1 (in reach), 0 for ball 2: q = 1/2
+    half, _ = net.step(state, action)
+    torch.testing.assert_close(half, (free + stopped) / 2)
+
+
+def test_free_ego_stats_leave_out_contact_steps(tiny_data):
+    w = Windows(datasets.load(tiny_data / "train.npz"))
+    net = InteractionNetwork(GNNConfig(env=w.config.to_dict(), ego_prior=True, wall_prior=True, ego_stop=True))
+    every, free = w.stats(net.targets), w.stats(net.targets, free_ego_only=True)
+    assert "loss_std" not in every and free["loss_std"] == [every["delta_std"][1]] * 2
+    assert free["delta_std"][1] == every["delta_std"][1]
+    # off contacts the ego's velocity is the bounced commanded one: nothing left to learn
+    assert max(free["delta_std"][0][2:]) < 0.01 < min(every["delta_std"][0][2:])
 
 
 def test_local_messages_ignore_balls_out_of_reach():

@@ -20,7 +20,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         noise=args.noise, lr=args.lr, hidden=args.hidden, seed=args.seed, eval_windows=args.eval_windows,
         max_minutes=args.max_minutes, device=args.device, threads=args.threads,
         augment=not args.no_augment, geometry_features=not args.no_geometry_features, ego_prior=not args.no_ego_prior,
-        local_messages=not args.no_local_messages,
+        local_messages=not args.no_local_messages, wall_prior=not args.no_wall_prior, ego_stop=not args.no_ego_stop,
     )
     result = train(args.data, args.out, cfg, resume=args.resume, tensorboard=args.tensorboard,
                    progress=not args.quiet, gifs=args.gifs)
@@ -205,6 +205,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="learn the ego's action rule too, instead of starting it from its commanded velocity")
     tr.add_argument("--no-local-messages", action="store_true",
                     help="let every pair of balls exchange messages, however far apart")
+    tr.add_argument("--no-wall-prior", action="store_true",
+                    help="start from plain free flight, so the network also learns the wall bounces")
+    tr.add_argument("--no-ego-stop", action="store_true",
+                    help="no stopped branch for the ego: the network learns its contact stops unaided")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--eval-windows", type=_positive_int, default=2000)
     tr.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")

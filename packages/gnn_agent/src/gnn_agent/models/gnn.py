@@ -10,10 +10,13 @@ Every ordered pair is an edge (dense), or with ``local_messages`` only the
 pairs that can touch within the step; either way the edges are gathered into
 one flat list, so the edge MLP runs only on them. Messages are summed over
 senders; a node MLP predicts, normalized, each ball's velocity change and a
-correction to free flight of its position; a contact head turns each ego edge
-into a logit, and the per-step contact probability is the noisy-or over the
-other balls: ``p = 1 - prod_j (1 - sigmoid(l_j))``. Nothing depends on the
-number of balls, so a model trained with 3 balls runs on 6.
+correction to free flight of its position (with ``wall_prior``, free flight
+bouncing off the walls); a contact head turns each ego edge into a logit, and
+the per-step contact probability is the noisy-or over the other balls:
+``p = 1 - prod_j (1 - sigmoid(l_j))``. With ``ego_stop`` the ego's next state
+mixes that free branch with a stopped one by p (the env's rule: the ego stops
+at its first touch of a ball). Nothing depends on the number of balls, so a
+model trained with 3 balls runs on 6.
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ class GNNConfig:
     #: mean and std of the network targets, row 0 for the ego, row 1 for the other balls
     delta_mean: list[list[float]] = field(default_factory=lambda: [[0.0] * 4, [0.0] * 4])
     delta_std: list[list[float]] = field(default_factory=lambda: [[1.0] * 4, [1.0] * 4])
+    #: the loss's units, rows as above (None: delta_std; with ego_stop that leaves out the
+    #: ego's contact steps and is tiny, so the trainer gives the other balls' row to both)
+    loss_std: list[list[float]] | None = None
     #: also give each node its gaps to the four walls and each edge its time to contact
     #: (False in checkpoints made before these features existed)
     geometry_features: bool = False
@@ -66,6 +72,13 @@ class GNNConfig:
     #: their contact logits are -inf, so far balls add nothing and the model's sums do not
     #: grow with the number of balls
     local_messages: bool = False
+    #: start every ball from free flight with specular wall bounces (the constant-velocity
+    #: baseline over one step) instead of plain free flight, so walls need no correction
+    wall_prior: bool = False
+    #: the env's contact rule for the ego (it stops at its first touch of a ball): the ego's
+    #: next state mixes the free branch and a stopped branch (velocity 0, position
+    #: p + tau u + c) by the contact head's probability
+    ego_stop: bool = False
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -107,7 +120,9 @@ class InteractionNetwork(nn.Module):
         self.w_send = nn.Linear(node_in, h, bias=False)
         self.w_edge = nn.Linear(EDGE_FEATURES + (1 if extra else 0), h, bias=False)
         self.edge_mlp = _mlp([h, h, h])
-        self.node_mlp = _mlp([node_in + h, h, h, NODE_STATE])
+        # with ego_stop, three more outputs, read on the ego only: the stop time tau (a logit)
+        # and the stopped branch's position correction
+        self.node_mlp = _mlp([node_in + h, h, h, NODE_STATE + (3 if config.ego_stop else 0)])
         self.contact_mlp = _mlp([h, h, 1])
         self.register_buffer("half_size", torch.tensor(env.size / 2))
         self.register_buffer("ball_radius", torch.tensor(env.radius))
@@ -115,6 +130,7 @@ class InteractionNetwork(nn.Module):
         self.register_buffer("vel_scale", torch.tensor(config.vel_scale))
         self.register_buffer("delta_mean", torch.tensor(config.delta_mean))
         self.register_buffer("delta_std", torch.tensor(config.delta_std))
+        self.register_buffer("loss_std", torch.tensor(config.loss_std or config.delta_std), persistent=False)
         # continuous actions enter as a / bound in [-1, 1]; one-hot rows as they are
         self.register_buffer("action_scale", torch.tensor(env.ego_action_bound if config.action_dim == 2 else 1.0))
         self.register_buffer("directions", torch.tensor(DISCRETE_DIRECTIONS * env.action_force, dtype=torch.float32),
@@ -216,29 +232,72 @@ class InteractionNetwork(nn.Module):
         """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
         return self.outputs(state, action)[:2]
 
-    def node_std(self, n: int) -> torch.Tensor:
-        """(n, 4) std of the targets of each node: the ego's row, then the others'."""
-        return torch.cat([self.delta_std[:1], self.delta_std[1:].expand(n - 1, 4)])
+    def node_std(self, n: int, table: torch.Tensor | None = None) -> torch.Tensor:
+        """(n, 4) rows of ``table`` (default: the std of the targets) for each node: the ego's
+        row, then the others'."""
+        table = self.delta_std if table is None else table
+        return torch.cat([table[:1], table[1:].expand(n - 1, 4)])
 
     def node_mean(self, n: int) -> torch.Tensor:
-        return torch.cat([self.delta_mean[:1], self.delta_mean[1:].expand(n - 1, 4)])
+        return self.node_std(n, self.delta_mean)
 
-    def step(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def loss_scale(self, n: int) -> torch.Tensor:
+        """(n, 4) the units in which the training loss measures state errors."""
+        return self.node_std(n, self.loss_std)
+
+    def prior(self, state: torch.Tensor, moving: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n, 2) positions and velocities the network's deltas correct: free flight from
+        ``moving``, bouncing off the walls with ``wall_prior``. Without it the position is
+        p + v' + c: free flight at the predicted velocity (see :meth:`step`)."""
+        if self.config.wall_prior:
+            return free_flight(state[..., :2], moving, 1.0, self.ball_radius, self.box_size)
+        return state[..., :2] + moving, moving
+
+    def targets(self, state: torch.Tensor, action: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
+        """The raw deltas (B, n, 4) that take ``state`` to ``nxt`` in :meth:`step`'s free branch."""
+        pos, vel = self.prior(state, self.commanded_velocity(state, action))
+        if not self.config.wall_prior:
+            pos = state[..., :2] + nxt[..., 2:]
+        return torch.cat([nxt[..., :2] - pos, nxt[..., 2:] - vel], dim=-1)
+
+    def step(self, state: torch.Tensor, action: torch.Tensor,
+             contact: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One env step: raw next state (B, n, 4) and log(1 - p_contact) (B,).
 
-        The network predicts the velocity change dv and a position correction
-        c: v' = u + dv and p' = p + v' + c, where u is the current velocity
-        (with ``ego_prior``, the ego's commanded one), so that free flight
-        (c = 0) is the default and only contacts and walls need a correction.
+        The network predicts the velocity change dv and a position correction c
+        to :meth:`prior`: v' = u + dv with u the (commanded) velocity, bounced off the
+        walls with ``wall_prior``; p' = p_prior + c, or p + v' + c without it, so that
+        free flight (zero output) is the default and only contacts (and walls without
+        ``wall_prior``) need a correction. With ``ego_stop`` the ego's state is
+        (1 - q) x that + q x (p + tau u + c_stop, velocity 0), q the contact probability, or
+        in training the recorded ``contact`` (B,) 0/1, so that each branch learns from its
+        own steps.
         """
         delta, logits, moving = self.outputs(state, action)
-        out = delta * self.node_std(state.shape[1]) + self.node_mean(state.shape[1])
-        vel = moving + out[..., 2:]
-        pos = state[..., :2] + vel + out[..., :2]
-        pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
-        nxt = torch.cat([pos, vel], dim=-1)
+        n = state.shape[1]
+        out = delta[..., :NODE_STATE] * self.node_std(n) + self.node_mean(n)
+        pos, vel = self.prior(state, moving)
+        vel = vel + out[..., 2:]
+        pos = (pos if self.config.wall_prior else state[..., :2] + vel) + out[..., :2]
         log_no_contact = -nn.functional.softplus(logits).sum(-1)
-        return nxt, log_no_contact
+        if self.config.ego_stop:
+            # q is detached: the state loss moves the branches, the contact BCE alone the head
+            q = (contact_probability(log_no_contact).detach() if contact is None else contact.to(pos.dtype))[:, None]
+            tau = torch.sigmoid(delta[:, 0, NODE_STATE])[:, None]
+            stopped = state[:, 0, :2] + tau * moving[:, 0] + delta[:, 0, NODE_STATE + 1:] * self.loss_std[0, :2]
+            pos = torch.cat([(pos[:, :1] * (1 - q[:, None]) + (q * stopped)[:, None]), pos[:, 1:]], dim=1)
+            vel = torch.cat([vel[:, :1] * (1 - q[:, None]), vel[:, 1:]], dim=1)
+        pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
+        return torch.cat([pos, vel], dim=-1), log_no_contact
+
+
+def free_flight(pos: torch.Tensor, vel: torch.Tensor, t, radius, size) -> tuple[torch.Tensor, torch.Tensor]:
+    """Positions and velocities after time ``t`` of straight motion with specular bounces
+    off the walls of the box [0, size]^2, for balls of ``radius``."""
+    length = size - 2 * radius
+    m = torch.remainder(pos - radius + vel * t, 2 * length)
+    ahead = m <= length
+    return radius + torch.where(ahead, m, 2 * length - m), torch.where(ahead, vel, -vel)
 
 
 def time_to_contact(rel_p: torch.Tensor, rel_v: torch.Tensor, dot: torch.Tensor, contact_dist: torch.Tensor):

@@ -7,7 +7,7 @@ import torch
 
 from billiards_env import BilliardsConfig
 
-from ..models.gnn import InteractionNetwork, contact_bce, contact_probability
+from ..models.gnn import InteractionNetwork, contact_bce, contact_probability, free_flight
 from .data import Windows
 
 ROLLOUT_KS = (1, 5, 10, 20)
@@ -34,13 +34,8 @@ def auc(scores: np.ndarray, labels: np.ndarray) -> float:
 
 def constant_velocity(s0: torch.Tensor, horizon: int, config: BilliardsConfig) -> torch.Tensor:
     """Baseline: every ball keeps its velocity and bounces off the walls. -> (B, K, n, 4)"""
-    r, length = config.radius, config.size - 2 * config.radius
     t = torch.arange(1, horizon + 1, dtype=s0.dtype)[None, :, None, None]
-    unfolded = s0[:, None, :, :2] - r + s0[:, None, :, 2:] * t
-    m = torch.remainder(unfolded, 2 * length)
-    pos = r + torch.where(m <= length, m, 2 * length - m)
-    sign = torch.where(m <= length, 1.0, -1.0)
-    vel = s0[:, None, :, 2:] * sign
+    pos, vel = free_flight(s0[:, None, :, :2], s0[:, None, :, 2:], t, config.radius, config.size)
     return torch.cat([pos, vel], dim=-1)
 
 
@@ -77,7 +72,7 @@ def evaluate(net: InteractionNetwork, windows: Windows, count: int = 2000, seed:
     one, lnc = net.step(inputs, actions.reshape(-1, actions.shape[-1]))
     truth = targets.reshape(-1, *s0.shape[1:])
     labels = contacts.reshape(-1)
-    std = net.node_std(s0.shape[1])
+    std = net.loss_scale(s0.shape[1])
     out = {
         "loss": float((((one - truth) / std) ** 2).mean() + contact_bce(lnc, labels)),
         "pos_err": float(((one[..., :2] - truth[..., :2]) ** 2).sum(-1).mean().sqrt()),

@@ -50,6 +50,10 @@ class TrainConfig:
     ego_prior: bool = True
     #: messages only between balls within reach of each other (see GNNConfig)
     local_messages: bool = True
+    #: free flight with wall bounces as the network's starting point (see GNNConfig)
+    wall_prior: bool = True
+    #: the ego stops at its first contact, gated by the contact head (see GNNConfig)
+    ego_stop: bool = True
     #: map each training window through a random symmetry of the square box
     augment: bool = True
     contact_weight: float = 1.0
@@ -84,11 +88,11 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Generator | None = None):
     s0, actions, targets, contacts = batch
     if cfg.noise > 0:
-        s0 = s0 + cfg.noise * net.node_std(s0.shape[1]) * torch.randn(s0.shape, generator=gen).to(s0.device)
-    std = net.node_std(s0.shape[1])
+        s0 = s0 + cfg.noise * net.loss_scale(s0.shape[1]) * torch.randn(s0.shape, generator=gen).to(s0.device)
+    std = net.loss_scale(s0.shape[1])
     s, loss_state, loss_contact = s0, 0.0, 0.0
     for k in range(actions.shape[1]):
-        s, log_nc = net.step(s, actions[:, k])
+        s, log_nc = net.step(s, actions[:, k], contacts[:, k])
         loss_state = loss_state + (((s - targets[:, k]) / std) ** 2).mean()
         loss_contact = loss_contact + contact_bce(log_nc, contacts[:, k])
     k = actions.shape[1]
@@ -165,7 +169,8 @@ def train(
         net, meta = load_network(out / "last.json")
         saved = meta["state"]
         # runs saved before a feature existed were trained without it
-        older = {"augment": False, "geometry_features": False, "ego_prior": False, "local_messages": False}
+        older = {"augment": False, "geometry_features": False, "ego_prior": False, "local_messages": False,
+                 "wall_prior": False, "ego_stop": False}
         cfg = TrainConfig(**{**older, **saved["train_config"], "max_minutes": cfg.max_minutes, "device": cfg.device})
         state.update({k: saved[k] for k in ("global_step", "best_test_loss", "train_seconds")})
         log(f"resuming {out} at step {state['global_step']} (epoch {state['global_step'] // cfg.steps_per_epoch})")
@@ -175,9 +180,9 @@ def train(
         torch.manual_seed(cfg.seed)
         model_cfg = GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden, action_dim=train_w.actions.shape[-1],
                               geometry_features=cfg.geometry_features, ego_prior=cfg.ego_prior,
-                              local_messages=cfg.local_messages)
+                              local_messages=cfg.local_messages, wall_prior=cfg.wall_prior, ego_stop=cfg.ego_stop)
         with torch.no_grad():
-            stats = train_w.stats(InteractionNetwork(model_cfg).commanded_velocity)
+            stats = train_w.stats(InteractionNetwork(model_cfg).targets, free_ego_only=cfg.ego_stop)
         torch.manual_seed(cfg.seed)
         net = InteractionNetwork(dataclasses.replace(model_cfg, **stats))
     device = torch.device(cfg.device)
