@@ -210,6 +210,70 @@ def test_ego_stop_branch_follows_the_contact_probability():
     torch.testing.assert_close(half, (free + stopped) / 2)
 
 
+@torch.no_grad()
+def test_stopped_branch_bounces_off_walls_and_uses_loss_units():
+    cfg = get_config("avoid-continuous")
+    std = [[0.1, 0.1, 0.2, 0.2], [0.05, 0.05, 0.07, 0.07]]
+    net = zero_output(InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, ego_prior=True, wall_prior=True,
+                                                   ego_stop=True, delta_std=[[1e-3] * 4, std[1]], loss_std=std)))
+    state = torch.tensor([[[8.6, 5.0, 1.0, 0.0], [5.0, 8.0, 0.0, 0.0], [2.0, 2.0, 0.0, 0.0]]])
+    action = torch.tensor([[0.4, 0.0]])  # commanded (1.2, 0): half a step ends at 9.2, bounced 8.8
+    stopped, _ = net.step(state, action, torch.ones(1))
+    np.testing.assert_allclose(stopped[0, 0].numpy(), [8.8, 5.0, 0.0, 0.0], atol=1e-6)
+    net.node_mlp[-1].bias[5:7] = torch.tensor([1.0, -2.0])  # c_stop, in the loss's units
+    stopped, _ = net.step(state, action, torch.ones(1))
+    np.testing.assert_allclose(stopped[0, 0, :2].numpy(), [8.9, 4.8], atol=1e-6)
+
+
+def test_state_loss_trains_the_branches_not_the_contact_head():
+    torch.manual_seed(0)
+    net = small_net()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0.0, 0.3)
+    state = torch.tensor(random_states(3, 16, seed=2), dtype=torch.float32)
+    action = torch.rand(16, 2) * 4 - 2
+    last = net.node_mlp[-1].weight
+    for label, stop_rows in ((None, True), (torch.ones(16), True), (torch.zeros(16), False)):
+        net.zero_grad()
+        nxt, _ = net.step(state, action, label)
+        nxt.square().sum().backward()
+        assert all(p.grad is None or not p.grad.any() for p in net.contact_mlp.parameters())  # q is detached
+        # tau (row 4) and c_stop (rows 5, 6) learn from the stopped branch only
+        assert bool(last.grad[4].any()) == stop_rows and bool(last.grad[5:].any()) == stop_rows
+        assert last.grad[:4].any()
+
+
+@pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
+@pytest.mark.parametrize("wall_prior,ego_prior", [(True, True), (False, True), (True, False), (False, False)])
+@torch.no_grad()
+def test_targets_invert_the_free_branch(preset, wall_prior, ego_prior):
+    """Fed its normalized targets as output, the network reproduces the next state exactly."""
+    cfg = get_config(preset)
+    discrete = cfg.action_mode == "discrete"
+    rng = np.random.default_rng(7)
+    states = random_states(3, 40, seed=7)
+    states[:, 0, 2:] = rng.uniform(-1.5, 1.5, size=(40, 2))
+    actions = one_hot(rng.integers(0, 9, (40, 1))) if discrete else rng.uniform(-2, 2, (40, 1, 2)).astype(np.float32)
+    nxt = torch.tensor(SimulatorModel(cfg).rollout(states, actions)[0][:, 0], dtype=torch.float32)
+    state, action = torch.tensor(states, dtype=torch.float32), torch.tensor(actions[:, 0])
+    for ego_stop in (False, True):
+        net = InteractionNetwork(GNNConfig(env=cfg.to_dict(), hidden=16, action_dim=9 if discrete else 2,
+                                           ego_prior=ego_prior, wall_prior=wall_prior, ego_stop=ego_stop,
+                                           delta_mean=[[0.01, -0.02, 0.03, 0.0], [0.0, 0.01, 0.0, -0.01]],
+                                           delta_std=[[0.3, 0.2, 0.5, 0.4], [0.05, 0.06, 0.07, 0.08]]))
+        target = (net.targets(state, action, nxt) - net.node_mean(3)) / net.node_std(3)
+        original = net.outputs
+
+        def fed(s, a, original=original, target=target):
+            delta, logits, moving = original(s, a)
+            return torch.cat([target, delta[..., 4:]], dim=-1), logits, moving
+
+        net.outputs = fed
+        pred, _ = net.step(state, action, torch.zeros(40))
+        torch.testing.assert_close(pred, nxt, atol=2e-5, rtol=0)
+
+
 def test_free_ego_stats_leave_out_contact_steps(tiny_data):
     w = Windows(datasets.load(tiny_data / "train.npz"))
     net = InteractionNetwork(GNNConfig(env=w.config.to_dict(), ego_prior=True, wall_prior=True, ego_stop=True))

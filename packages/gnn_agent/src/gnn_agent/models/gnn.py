@@ -76,8 +76,9 @@ class GNNConfig:
     #: baseline over one step) instead of plain free flight, so walls need no correction
     wall_prior: bool = False
     #: the env's contact rule for the ego (it stops at its first touch of a ball): the ego's
-    #: next state mixes the free branch and a stopped branch (velocity 0, position
-    #: p + tau u + c) by the contact head's probability
+    #: next state mixes the free branch and a stopped branch (velocity 0, position after
+    #: a learned fraction tau of the step's free flight, plus a correction) by the contact
+    #: head's probability
     ego_stop: bool = False
 
     @property
@@ -203,8 +204,9 @@ class InteractionNetwork(nn.Module):
         return mask
 
     def outputs(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1), and the velocities
-        the deltas correct (B, n, 2): see :meth:`commanded_velocity`.
+        """-> normalized deltas (B, n, 4; 7 with ``ego_stop``, see :meth:`step`), ego-edge contact
+        logits (B, n-1), and the velocities the deltas correct (B, n, 2): see
+        :meth:`commanded_velocity`.
 
         Messages are computed only for the pairs in :meth:`edge_mask`, gathered into one flat
         list of edges (cheaper than all n x n pairs, most of which are out of reach)."""
@@ -229,7 +231,7 @@ class InteractionNetwork(nn.Module):
         return delta, logits, moving
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> normalized deltas (B, n, 4), ego-edge contact logits (B, n-1)."""
+        """-> normalized deltas (B, n, 4 or 7), ego-edge contact logits (B, n-1)."""
         return self.outputs(state, action)[:2]
 
     def node_std(self, n: int, table: torch.Tensor | None = None) -> torch.Tensor:
@@ -269,9 +271,9 @@ class InteractionNetwork(nn.Module):
         walls with ``wall_prior``; p' = p_prior + c, or p + v' + c without it, so that
         free flight (zero output) is the default and only contacts (and walls without
         ``wall_prior``) need a correction. With ``ego_stop`` the ego's state is
-        (1 - q) x that + q x (p + tau u + c_stop, velocity 0), q the contact probability, or
-        in training the recorded ``contact`` (B,) 0/1, so that each branch learns from its
-        own steps.
+        (1 - q) x that + q x (free flight for tau of the step + c_stop, velocity 0), q the
+        contact probability, or in training the recorded ``contact`` (B,) 0/1, so that each
+        branch learns from its own steps.
         """
         delta, logits, moving = self.outputs(state, action)
         n = state.shape[1]
@@ -282,9 +284,13 @@ class InteractionNetwork(nn.Module):
         log_no_contact = -nn.functional.softplus(logits).sum(-1)
         if self.config.ego_stop:
             # q is detached: the state loss moves the branches, the contact BCE alone the head
-            q = (contact_probability(log_no_contact).detach() if contact is None else contact.to(pos.dtype))[:, None]
+            q = (contact_probability(log_no_contact).detach() if contact is None else contact.to(pos))[:, None]
             tau = torch.sigmoid(delta[:, 0, NODE_STATE])[:, None]
-            stopped = state[:, 0, :2] + tau * moving[:, 0] + delta[:, 0, NODE_STATE + 1:] * self.loss_std[0, :2]
+            if self.config.wall_prior:  # the path to the stop bounces off the walls too
+                path = free_flight(state[:, 0, :2], moving[:, 0], tau, self.ball_radius, self.box_size)[0]
+            else:
+                path = state[:, 0, :2] + tau * moving[:, 0]
+            stopped = path + delta[:, 0, NODE_STATE + 1:] * self.loss_std[0, :2]
             pos = torch.cat([(pos[:, :1] * (1 - q[:, None]) + (q * stopped)[:, None]), pos[:, 1:]], dim=1)
             vel = torch.cat([vel[:, :1] * (1 - q[:, None]), vel[:, 1:]], dim=1)
         pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
