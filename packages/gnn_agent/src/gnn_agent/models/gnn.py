@@ -247,18 +247,19 @@ class InteractionNetwork(nn.Module):
         """(n, 4) the units in which the training loss measures state errors."""
         return self.node_std(n, self.loss_std)
 
-    def prior(self, state: torch.Tensor, moving: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, n, 2) positions and velocities the network's deltas correct: free flight from
-        ``moving``, bouncing off the walls with ``wall_prior``. Without it the position is
-        p + v' + c: free flight at the predicted velocity (see :meth:`step`)."""
+    def prior(self, state: torch.Tensor, moving: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """(B, n, 2) positions and velocities the network's corrections apply to: free flight
+        from ``moving`` bouncing off the walls with ``wall_prior``. Without it the velocities
+        are ``moving`` and the position is None: then it is p + v', free flight at the next
+        velocity (see :meth:`step`)."""
         if self.config.wall_prior:
             return free_flight(state[..., :2], moving, 1.0, self.ball_radius, self.box_size)
-        return state[..., :2] + moving, moving
+        return None, moving
 
     def targets(self, state: torch.Tensor, action: torch.Tensor, nxt: torch.Tensor) -> torch.Tensor:
         """The raw deltas (B, n, 4) that take ``state`` to ``nxt`` in :meth:`step`'s free branch."""
         pos, vel = self.prior(state, self.commanded_velocity(state, action))
-        if not self.config.wall_prior:
+        if pos is None:
             pos = state[..., :2] + nxt[..., 2:]
         return torch.cat([nxt[..., :2] - pos, nxt[..., 2:] - vel], dim=-1)
 
@@ -280,7 +281,7 @@ class InteractionNetwork(nn.Module):
         out = delta[..., :NODE_STATE] * self.node_std(n) + self.node_mean(n)
         pos, vel = self.prior(state, moving)
         vel = vel + out[..., 2:]
-        pos = (pos if self.config.wall_prior else state[..., :2] + vel) + out[..., :2]
+        pos = (state[..., :2] + vel if pos is None else pos) + out[..., :2]
         log_no_contact = -nn.functional.softplus(logits).sum(-1)
         if self.config.ego_stop:
             # q is detached: the state loss moves the branches, the contact BCE alone the head

@@ -32,19 +32,16 @@ class Windows:
     def length(self) -> int:
         return self.actions.shape[1]
 
-    def stats(self, targets=None, free_ego_only: bool = False) -> dict[str, object]:
+    def stats(self, targets, free_ego_only: bool = False) -> dict[str, object]:
         """Velocity scale and mean/std of the network's targets ``targets(states, actions,
-        next_states)`` (default: the position correction to free flight, p' - p - v', and the
-        velocity change v' - v); with ``free_ego_only`` the ego's figures leave out the steps
-        where it touched a ball, and ``loss_std`` is the other balls' std for every ball."""
+        next_states)`` (:meth:`InteractionNetwork.targets`); with ``free_ego_only`` the ego's
+        figures leave out the steps where it touched a ball, and ``loss_std`` is the other
+        balls' std for every ball."""
         vel = self.seq[..., 2:]
         nxt, cur = self.seq[:, 1:], self.seq[:, :-1]
-        if targets is None:
-            delta = torch.cat([nxt[..., :2] - cur[..., :2] - nxt[..., 2:], nxt[..., 2:] - cur[..., 2:]], dim=-1)
-        else:
-            n = cur.shape[2]
-            delta = targets(cur.reshape(-1, n, 4), self.actions.reshape(-1, self.actions.shape[-1]),
-                            nxt.reshape(-1, n, 4)).reshape(nxt.shape)
+        n = cur.shape[2]
+        delta = targets(cur.reshape(-1, n, 4), self.actions.reshape(-1, self.actions.shape[-1]),
+                        nxt.reshape(-1, n, 4)).reshape(nxt.shape)
         every, others = delta[:, :, 0].reshape(-1, 4), delta[:, :, 1:].reshape(-1, 4)
         ego = delta[:, :, 0][self.contacts < 0.5] if free_ego_only else every
         out = {

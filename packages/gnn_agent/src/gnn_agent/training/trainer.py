@@ -87,9 +87,9 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 
 def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Generator | None = None):
     s0, actions, targets, contacts = batch
-    if cfg.noise > 0:
-        s0 = s0 + cfg.noise * net.loss_scale(s0.shape[1]) * torch.randn(s0.shape, generator=gen).to(s0.device)
     std = net.loss_scale(s0.shape[1])
+    if cfg.noise > 0:
+        s0 = s0 + cfg.noise * std * torch.randn(s0.shape, generator=gen).to(s0.device)
     s, loss_state, loss_contact = s0, 0.0, 0.0
     for k in range(actions.shape[1]):
         s, log_nc = net.step(s, actions[:, k], contacts[:, k])
