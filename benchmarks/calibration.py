@@ -1,4 +1,4 @@
-"""Print the four calibration figures of DESIGN section 3 beside their targets.
+"""Print the four calibration figures of docs/design.md section 3 beside their targets.
 
     python benchmarks/calibration.py [--episodes 200] [--seed 0] [--workers 2]
 """

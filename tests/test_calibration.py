@@ -1,4 +1,4 @@
-"""The four calibration targets of DESIGN section 3, over 200 seeded episodes each."""
+"""The four calibration targets of docs/design.md section 3, over 200 seeded episodes each."""
 
 from billiards_env.calibration import TARGETS, format_table, measure
 

@@ -1,5 +1,5 @@
 """The default datasets reproduce the paper's Table 1 rows within the calibration
-ranges of DESIGN section 3 (mean reward per 100-step sequence).
+ranges of docs/design.md section 3 (mean reward per 100-step sequence).
 
 The per-sequence std is about 19 (Monte-Carlo) and 12 (continuous random).
 Measured means: Monte-Carlo -18.9 +- 0.14 over 20,000 sequences (0.6 inside

@@ -11,6 +11,7 @@ from importlib.metadata import PackageNotFoundError, version
 import gymnasium
 import pettingzoo
 
+from .adapters import ego_action_space
 from .config import PRESETS, BilliardsConfig, InvalidConfigError, get_config
 from .gym_env import BilliardsEnv
 from .parallel_env import BilliardsParallelEnv
@@ -53,6 +54,7 @@ _register()
 __all__ = [
     "DISCRETE_DIRECTIONS",
     "GYM_IDS",
+    "MAX_EPISODE_STEPS",
     "PRESETS",
     "BilliardsConfig",
     "BilliardsEnv",
@@ -62,5 +64,6 @@ __all__ = [
     "InvalidStateError",
     "World",
     "__version__",
+    "ego_action_space",
     "get_config",
 ]

@@ -40,6 +40,7 @@ def observation_space(config: BilliardsConfig, observation_type: str, image_size
 
 
 def ego_action_space(config: BilliardsConfig) -> spaces.Space:
+    """The ego's action space of a config: Discrete(9), a Box of +-ego_action_bound, or a ball's box."""
     if config.action_mode == "discrete":
         return spaces.Discrete(N_DISCRETE_ACTIONS)
     if config.action_mode == "continuous":

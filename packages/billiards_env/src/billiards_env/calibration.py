@@ -1,5 +1,5 @@
 """Calibration of the world against STOVE's and the paper's reward statistics
-(DESIGN section 3): mean reward per 100-step episode of scripted ego policies."""
+(docs/design.md section 3): mean reward per 100-step episode of scripted ego policies."""
 
 from __future__ import annotations
 

@@ -12,45 +12,12 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .arguments import nonnegative_int as _nonnegative_int
+from .arguments import positive_int as _positive_int
 from .config import PRESETS, InvalidConfigError, get_config
+from .files import atomic_write, write_gif
 from .gym_env import BilliardsEnv
-from .policies import BALL_POLICIES, EGO_POLICIES, make_ego_policy
-
-#: Default ego policy of each action mode for datasets (the paper's Table 1 datasets).
-DEFAULT_DATA_POLICY = {"discrete": "monte-carlo", "continuous": "random", "none": "passive"}
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def write_gif(path: Path, frames: Sequence[np.ndarray], fps: float = 10) -> None:
-    """Write frames to a GIF (or an MP4 when ``path`` ends in .mp4), atomically (imageio)."""
-    import io
-
-    import imageio.v3 as iio
-
-    path = Path(path)
-    frames = np.stack(frames)
-    if path.suffix.lower() == ".mp4":
-        try:
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError:
-            raise ValueError("MP4 needs imageio-ffmpeg: pip install 'billiards-env[video]' (or write a .gif)") from None
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")
-        try:
-            iio.imwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1)
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return
-    if path.suffix.lower() != ".gif":
-        raise ValueError(f"video files end in .gif or .mp4, got {path.name!r}")
-    buf = io.BytesIO()
-    iio.imwrite(buf, frames, extension=".gif", duration=1000 / fps, loop=0)
-    _atomic_write_bytes(path, buf.getvalue())
+from .policies import BALL_POLICIES, DEFAULT_DATA_POLICY, EGO_POLICIES, make_ego_policy
 
 
 def run_episode(env: BilliardsEnv, policy_name: str, seed: int, frames: list | None = None) -> float:
@@ -106,7 +73,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "",
     ]
     report = out / "report.md"
-    _atomic_write_bytes(report, "\n".join(lines).encode())
+    atomic_write(report, "\n".join(lines))
     print(f"report: {report}")
     return 0
 
@@ -228,20 +195,6 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--out", required=True, help="output .gif or .mp4")
     rec.set_defaults(func=cmd_record)
     return parser
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Offline datasets for world models, in STOVE's layout (DESIGN section 5).
+"""Offline datasets for world models, in STOVE's layout (docs/design.md section 4).
 
 One split is one compressed ``.npz`` file, loaded with ``allow_pickle=False``:
 

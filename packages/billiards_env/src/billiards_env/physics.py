@@ -1,7 +1,7 @@
 """The pymunk billiards world. The only module that talks to pymunk; it knows
 nothing of Gymnasium or PettingZoo.
 
-Semantics (see DESIGN section 3):
+Semantics (see docs/design.md section 2):
 
 * Balls are elastic (elasticity 1), frictionless, undamped discs in a square
   box ``[0, size]^2`` with thick static walls (no tunnelling).

@@ -10,6 +10,9 @@ import numpy as np
 from .config import BilliardsConfig
 from .physics import N_DISCRETE_ACTIONS
 
+#: Default ego policy of each action mode for datasets (the paper's Table 1 datasets).
+DEFAULT_DATA_POLICY = {"discrete": "monte-carlo", "continuous": "random", "none": "passive"}
+
 BallPolicy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
 
