@@ -1,12 +1,17 @@
 """`gnn-agent compare` end to end, on tiny budgets."""
 
+import dataclasses
+
 from gnn_agent import compare
 from gnn_agent.cli import main
 
+#: the quick plan on tiny budgets (GT-MPC with CEM's 3 iterations, as a plan without the field had)
+TINY = dataclasses.replace(compare.QUICK, name="tiny", ppo=(256,), gnn=(500,), episodes=2, gnn_minutes=0.02,
+                           gt_population=4, gt_iterations=3)
+
 
 def test_compare_quick_writes_a_report_listing_every_method(tmp_path, monkeypatch, capsys):
-    tiny = {"ppo": [256], "gnn": [500], "episodes": 2, "gnn_minutes": 0.02, "gt_population": 4}
-    monkeypatch.setattr(compare, "QUICK", tiny)
+    monkeypatch.setattr(compare, "QUICK", TINY)
     assert main(["compare", "--quick", "--presets", "avoid-discrete", "--out", str(tmp_path)]) == 0
     report = (tmp_path / "report.md").read_text()
     for method, samples in (("random", "0"), ("gt-mpc", "0"), ("gnn-mpc", "500"), ("ppo", "256")):
@@ -35,8 +40,7 @@ def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):
 
     from gnn_agent import evaluation
 
-    monkeypatch.setattr(compare, "QUICK", {"ppo": [128, 256], "gnn": [500], "episodes": 2, "gnn_minutes": 0.02,
-                                           "gt_population": 4})
+    monkeypatch.setattr(compare, "QUICK", dataclasses.replace(TINY, ppo=(128, 256)))
     real = evaluation.run_episodes
     calls = []
 
@@ -65,6 +69,21 @@ def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):
 def test_compare_refuses_a_directory_of_another_plan(tmp_path, monkeypatch):
     import pytest
 
-    (tmp_path / "rows.json").write_text('{"mode": {"quick": false, "seed": 0, "plan": {}}, "rows": []}')
+    (tmp_path / "rows.json").write_text('{"mode": {"plan": "full", "seed": 0, "settings": {}}, "rows": []}')
     with pytest.raises(ValueError, match="another plan or seed"):
         compare.run_compare(tmp_path, quick=True, presets=["avoid-discrete"], log=lambda s: None)
+    # the same plan name with other figures is another plan too
+    compare._save_rows(tmp_path / "rows.json", {"plan": "quick", "seed": 0,
+                                                "settings": dataclasses.asdict(dataclasses.replace(compare.QUICK,
+                                                                                                   episodes=3))}, [], 0)
+    with pytest.raises(ValueError, match="another plan or seed"):
+        compare.run_compare(tmp_path, quick=True, presets=["avoid-discrete"], log=lambda s: None)
+
+
+def test_plans_are_frozen_and_named():
+    import pytest
+
+    assert (compare.QUICK.name, compare.FULL.name) == ("quick", "full")
+    assert compare.QUICK.gnn_epoch_steps == 600 and compare.FULL.gnn_epoch_steps == 1000
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        compare.QUICK.episodes = 1

@@ -1,10 +1,12 @@
 """The gnn-agent command line."""
 
 import csv
+import json
 
 import pytest
 
 from billiards_env import datasets
+from gnn_agent import load_model
 from gnn_agent.cli import main
 
 
@@ -27,8 +29,10 @@ def test_train_evaluate_model_export(data_dir, tmp_path, capsys):
     table = capsys.readouterr().out
     assert "| 10-step position RMSE |" in table and "| contact-head AUC |" in table
     assert main(["export", "--run", str(run), "--name", "mine", "--into", str(tmp_path / "models")]) == 0
-    assert (tmp_path / "models" / "mine.safetensors").is_file()
-    assert not (tmp_path / "models" / "mine.optim.safetensors").exists()
+    files = json.loads((tmp_path / "models" / "mine.json").read_text())["files"]
+    assert (tmp_path / "models" / files["weights"]).is_file() and files["weights"].startswith("mine-")
+    assert "optim" not in files and not list((tmp_path / "models").glob("*.optim.safetensors"))
+    assert load_model(tmp_path / "models" / "mine.json").net.config.hidden == 16
 
 
 def test_evaluate_writes_table_csv_plot_and_gifs(tmp_path, capsys):
@@ -74,3 +78,45 @@ def test_evaluate_on_six_balls_defaults_to_the_continuous_model(tmp_path):
                  "--horizons", "2", "--population", "4", "--elites", "2", "--iterations", "1", "--no-gifs", "-q",
                  "--out", str(tmp_path)]) == 0
     assert "| gnn-mpc | 2 | 1 |" in (tmp_path / "table.md").read_text()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--threads", "-1"], "--threads: must be >= 1"),
+    (["--device", "foo"], "--device: must be cpu, cuda, cuda:N or mps"),
+    (["--max-minutes", "-1"], "--max-minutes: must be > 0"),
+    (["--lr", "1e30"], "--lr: must be <= 1.0"),
+    (["--lr", "nan"], "--lr: must be a finite number"),
+    (["--noise", "-0.1"], "--noise: must be >= 0"),
+    (["--seed", "-1"], "--seed: must be >= 0"),
+    (["--hidden", "0"], "--hidden: must be >= 1"),
+])
+def test_train_refuses_bad_numbers_when_parsing(data_dir, tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--data", str(data_dir), "--out", str(tmp_path / "run"), *argv])
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
+def test_train_options_come_from_the_config_dataclass():
+    import dataclasses
+
+    from gnn_agent.cli import build_parser
+    from gnn_agent.training import TrainConfig
+
+    args = build_parser().parse_args(["train", "--data", "d", "--out", "o"])
+    for f in dataclasses.fields(TrainConfig):
+        assert getattr(args, f.name) == f.default, f.name
+    args = build_parser().parse_args(["train", "--data", "d", "--out", "o", "--no-augment", "--contact-weight", "2"])
+    assert args.augment is False and args.contact_weight == 2.0
+
+
+@pytest.mark.parametrize("name", ["../../x", "", ".hidden", "a/b"])
+def test_export_refuses_names_that_leave_the_target_directory(data_dir, tmp_path, capsys, name):
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(data_dir), "--out", str(run), "--epochs", "1", "--steps-per-epoch", "2",
+                 "--batch-size", "8", "--hidden", "8", "--eval-windows", "8", "--gifs", "0", "-q"]) == 0
+    into = tmp_path / "a" / "b" / "models"
+    before = sorted(p for p in tmp_path.rglob("*"))
+    assert main(["export", "--run", str(run), "--name", name, "--into", str(into)]) == 2
+    assert "checkpoint name must be" in capsys.readouterr().err
+    assert sorted(p for p in tmp_path.rglob("*")) == before  # nothing written anywhere

@@ -1,5 +1,6 @@
 """The wheel built from packages/billiards_env installs and works in a fresh venv."""
 
+import json
 import subprocess
 import sys
 import venv
@@ -47,6 +48,7 @@ def test_gnn_agent_wheel_ships_the_pretrained_models(tmp_path):
     (wheel,) = tmp_path.glob("gnn_agent-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for preset in ("avoid-continuous", "avoid-discrete"):
-        assert f"gnn_agent/pretrained/{preset}.safetensors" in names
         assert f"gnn_agent/pretrained/{preset}.json" in names
+        meta = json.loads(zipfile.ZipFile(wheel).read(f"gnn_agent/pretrained/{preset}.json"))
+        assert f"gnn_agent/pretrained/{meta['files']['weights']}" in names  # the weights its JSON names
     assert not any(n.endswith(".optim.safetensors") for n in names)

@@ -7,7 +7,16 @@ from billiards_env import get_config
 from gnn_agent import SimulatorModel
 from gnn_agent.evaluation import run_episodes
 from gnn_agent.models import one_hot
-from gnn_agent.planning import CEMConfig, CEMPlanner, MCTSConfig, MCTSPlanner, colored_noise, sequence_cost
+from gnn_agent.planning import (
+    ActionSpec,
+    CEMConfig,
+    CEMPlanner,
+    MCTSConfig,
+    MCTSPlanner,
+    avoidance_cost,
+    colored_noise,
+    sequence_cost,
+)
 from gnn_agent.policies import MPCPolicy, RandomPolicy
 
 
@@ -87,7 +96,7 @@ def test_colored_noise_is_smoother_with_larger_beta():
 def test_discrete_cem_samples_valid_one_hot_actions():
     model = SimulatorModel("avoid-discrete")
     planner = CEMPlanner(model, CEMConfig(horizon=3, population=16, elites=4, iterations=2), seed=0)
-    world = model.worlds[0]
+    world = model.world
     states = np.stack([world.sample_initial_state(np.random.default_rng(i)) for i in range(2)])
     action = planner.plan(states)
     assert action.shape == (2, 9) and set(np.unique(action)) <= {0.0, 1.0} and (action.sum(-1) == 1).all()
@@ -145,3 +154,36 @@ def test_mpc_on_the_true_model_beats_random():
     z = (p1 - p2) / np.sqrt(pooled * (1 - pooled) * 2 / 200)
     assert z > 4, (hits_rand, hits_mpc)
     assert r_mpc.latencies.shape == (50,) and r_mpc.batch == 4
+
+
+def test_planners_optimize_the_cost_function_they_are_given():
+    """Another objective plans without touching the planners: here, CEM reaches for a target
+    position of the ego in the predicted states instead of avoiding contacts."""
+    model = SimulatorModel("avoid-continuous")
+    state = np.array([[5.0, 5.0, 0.0, 0.0], [1.5, 8.5, 0.0, 0.0], [8.5, 8.5, 0.0, 0.0]])
+
+    def reach(states, p_contact):  # distance of the ego to (8, 2) after each step
+        return np.linalg.norm(states[..., 0, :2] - [8.0, 2.0], axis=-1)
+
+    planner = CEMPlanner(model, CEMConfig(horizon=3, population=32, elites=4, iterations=3), seed=0, cost=reach)
+    action = planner.plan(state[None])[0]
+    assert action[0] > 1.0 and action[1] < -1.0  # accelerates toward the target's corner
+    assert np.array_equal(avoidance_cost(np.zeros((2, 3, 3, 4)), np.full((2, 3), 0.25)), np.full((2, 3), 0.25))
+    # MCTS likewise: with a cost that rewards contacts it picks an action that hits ball_1
+    rush = np.array([[5.0, 5.0, 0.0, 0.0], [7.3, 5.0, -0.5, 0.0], [8.5, 1.5, 0.0, 0.0]])
+    mcts = MCTSPlanner(SimulatorModel("avoid-discrete"), MCTSConfig(expansions=30, depth=2, rollout_steps=0), seed=0,
+                       cost=lambda states, p: 1.0 - p)
+    hit = SimulatorModel("avoid-discrete").rollout(rush[None], mcts.plan(rush[None])[:, None])[1][0, 0]
+    assert hit == 1.0
+
+
+def test_planners_search_the_action_spec_they_are_given():
+    model = ToyModel(target=(0.7, -1.2))
+    spec = ActionSpec(discrete=False, dim=2, bound=0.5)  # a smaller box than the model's env allows
+    cfg = CEMConfig(horizon=3, population=100, elites=10, iterations=4)
+    action = CEMPlanner(model, cfg, seed=0, action_spec=spec).plan(STATES)
+    assert np.abs(action).max() <= 0.5 and action[:, 1].mean() < -0.3  # as near the target as the box allows
+    assert (CEMPlanner(model, cfg, seed=0).plan(STATES)[:, 1] < -0.5).any()  # the model's own box is larger
+    assert ActionSpec.of(get_config("avoid-discrete")) == ActionSpec(discrete=True, dim=9)
+    with pytest.raises(ValueError, match="discrete"):
+        MCTSPlanner(SimulatorModel("avoid-discrete"), action_spec=spec)

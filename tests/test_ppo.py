@@ -10,6 +10,7 @@ import gnn_agent.baselines.ppo as ppo
 from gnn_agent.baselines.ppo import PPOPolicy, train_ppo
 from gnn_agent.cli import main
 from gnn_agent.evaluation import run_episodes
+from gnn_agent.training import CheckpointError
 
 
 @pytest.mark.parametrize("preset", ["avoid-continuous", "avoid-discrete"])
@@ -54,6 +55,24 @@ def test_ppo_eval_cli(tmp_path, capsys):
     assert "| ppo |  | 2 |" in (tmp_path / "eval" / "table.md").read_text()
     assert main(["evaluate", "--policy", "ppo", "--out", str(tmp_path / "x")]) == 2
     assert "--ppo-model" in capsys.readouterr().err
+    # policy.json keeps the hash of its weights: a flipped bit is refused, as is a missing or bad field
+    meta = json.loads(path.read_text())
+    assert len(meta["weights_sha256"]) == 64 and meta["weights"].startswith("policy-")
+    weights = path.with_name(meta["weights"])
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="does not match its policy config"):
+        PPOPolicy(path)
+    for key, value, match in (("obs_dim", None, "obs_dim must be a positive int"),
+                              ("weights", "../policy.safetensors", "weights must be a .safetensors file name"),
+                              ("action", {"type": "box"}, "action must be"),
+                              ("format_version", None, "PPO policy format None")):
+        broken = {**meta, key: value} if value is not None or key != "obs_dim" else \
+            {k: v for k, v in meta.items() if k != key}
+        path.write_text(json.dumps(broken))
+        with pytest.raises(CheckpointError, match=match):
+            PPOPolicy(path)
 
 
 def test_ppo_resume_continues_from_the_interrupted_checkpoint(tmp_path, monkeypatch):

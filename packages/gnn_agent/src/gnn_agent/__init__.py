@@ -23,13 +23,15 @@ def pretrained_path(preset: str) -> Path:
 
 
 def load_model(path: str | Path, device: str = "cpu") -> GNNWorldModel:
-    """A GNN world model from a checkpoint (.json, or a run directory: its best checkpoint)."""
-    from .training.checkpoint import load_network
+    """A GNN world model from a checkpoint (.json, or a run directory: its best checkpoint, or its
+    last one if the best is missing or unusable)."""
+    from .training.checkpoint import load_first
 
     path = Path(path)
+    candidates = [path]
     if path.is_dir():
-        path = path / "best.json" if (path / "best.json").is_file() else path / "last.json"
-    net, _ = load_network(path)
+        candidates = [p for p in (path / "best.json", path / "last.json") if p.is_file()] or [path / "last.json"]
+    net, _, _ = load_first(candidates)
     return GNNWorldModel(net, device)
 
 

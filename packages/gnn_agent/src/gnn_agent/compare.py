@@ -19,13 +19,39 @@ from pathlib import Path
 
 import numpy as np
 
-# GNN training: 40 epochs of gnn_epoch_steps batches of 256, capped at gnn_minutes (the full plan
-# trains as long as `make pretrained` does for the shipped models)
-QUICK = {"ppo": [10_000, 30_000], "gnn": [10_000, 30_000], "episodes": 10, "gnn_minutes": 0.5, "gt_population": 16,
-         "gt_iterations": 1}  # gnn_epoch_steps: 600 (left out so that earlier quick runs continue)
-FULL = {"ppo": [20_000, 100_000, 300_000, 1_000_000], "gnn": [10_000, 30_000, 100_000], "episodes": 100,
-        "gnn_minutes": 10.0, "gnn_epoch_steps": 1000, "gt_population": 64, "gt_iterations": 3}
+from billiards_env import MAX_EPISODE_STEPS
+
+from .storage import atomic_write, save_figure, write_gif, write_json
+
 PRESETS = ("avoid-continuous", "avoid-discrete")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The budgets of one comparison. ``name`` is stored in ``rows.json`` with every field, so a
+    rerun continues only the same plan; change a plan's figures and its name together."""
+
+    name: str
+    #: PPO budgets (env steps): snapshots of one run to the largest
+    ppo: tuple[int, ...]
+    #: GNN dataset sizes (transitions = sequences x MAX_EPISODE_STEPS)
+    gnn: tuple[int, ...]
+    #: seeded evaluation episodes per row
+    episodes: int
+    #: GNN training: gnn_epochs epochs of gnn_epoch_steps batches of 256, capped at gnn_minutes
+    gnn_minutes: float
+    gnn_epoch_steps: int
+    #: GT-MPC's CEM budget
+    gt_population: int
+    gt_iterations: int
+    gnn_epochs: int = 40
+
+
+QUICK = Plan("quick", ppo=(10_000, 30_000), gnn=(10_000, 30_000), episodes=10, gnn_minutes=0.5, gnn_epoch_steps=600,
+             gt_population=16, gt_iterations=1)
+#: trains the GNNs as long as `make pretrained` trains the shipped models
+FULL = Plan("full", ppo=(20_000, 100_000, 300_000, 1_000_000), gnn=(10_000, 30_000, 100_000), episodes=100,
+            gnn_minutes=10.0, gnn_epoch_steps=1000, gt_population=64, gt_iterations=3)
 
 
 @dataclass
@@ -50,95 +76,118 @@ def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
 
 
 def _save_rows(path: Path, mode: dict, rows: list[Row], elapsed: float) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps({"mode": mode, "elapsed_s": elapsed, "rows": [dataclasses.asdict(r) for r in rows]},
-                              indent=1))
-    os.replace(tmp, path)
+    write_json(path, {"mode": mode, "elapsed_s": elapsed, "rows": [dataclasses.asdict(r) for r in rows]})
 
 
-def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS,
-                log=print) -> Path:
-    """Run the comparison into ``out``; rerunning after an interruption keeps the finished rows
-    (``rows.json``) and continues the GNN training it was in (``train --resume``)."""
-    from billiards_env import datasets, get_config
-    from billiards_env.adapters import ego_action_space
-    from billiards_env.cli import DEFAULT_DATA_POLICY, write_gif
+class _Comparison:
+    """The rows measured so far in ``out`` and the measurement of one more."""
 
-    from . import SimulatorModel, load_model
-    from .baselines.ppo import PPOPolicy, train_ppo
-    from .evaluation import run_episodes
-    from .policies import MPCPolicy, RandomPolicy
-    from .training import TrainConfig, train
+    def __init__(self, out: Path, plan: Plan, seed: int, log) -> None:
+        self.out, self.plan, self.seed, self.log = out, plan, seed, log
+        # as rows.json stores it (tuples become lists), so that a rerun compares like with like
+        self.mode = json.loads(json.dumps({"plan": plan.name, "seed": seed, "settings": dataclasses.asdict(plan)}))
+        self.rows_path = out / "rows.json"
+        self.rows, elapsed_before = _load_rows(self.rows_path, self.mode)
+        if self.rows:
+            log(f"continuing {out}: {len(self.rows)} rows already measured ({self.rows_path})")
+        else:  # the datasets and runs below are reused on a rerun: mark the directory with the plan now
+            _save_rows(self.rows_path, self.mode, self.rows, 0.0)
+        self.t_all = time.perf_counter() - elapsed_before
 
-    plan = QUICK if quick else FULL
+    def done(self, preset: str, method: str, samples: int) -> bool:
+        return any((r.preset, r.method, r.samples) == (preset, method, samples) for r in self.rows)
+
+    def record(self, preset: str, method: str, samples: int, policy, seconds_before: float, t0: float) -> None:
+        from . import evaluation
+
+        res = evaluation.run_episodes(policy, preset, self.plan.episodes, evaluation.EVAL_SEED_OFFSET + self.seed,
+                                      batch=10,
+                                      record=True)
+        r = Row(preset, method, samples, float(res.rates.mean()),
+                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), seconds_before + time.perf_counter() - t0)
+        self.rows.append(r)
+        _save_rows(self.rows_path, self.mode, self.rows, time.perf_counter() - self.t_all)
+        write_gif(self.out / f"{preset}-{method}-{samples}.gif", res.frames)
+        self.log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
+                 f"({r.seconds:.0f} s)")
+
+    def baselines(self, preset: str) -> None:
+        """Random actions and GT-MPC: no samples."""
+        from billiards_env import ego_action_space, get_config
+
+        from . import SimulatorModel
+        from .policies import MPCPolicy, RandomPolicy
+
+        cfg, plan = get_config(preset), self.plan
+        if not self.done(preset, "random", 0):
+            self.record(preset, "random", 0, RandomPolicy(ego_action_space(cfg), seed=self.seed), 0.0,
+                        time.perf_counter())
+        if not self.done(preset, "gt-mpc", 0):
+            gt = MPCPolicy(SimulatorModel(cfg), "cem", seed=self.seed, horizon=10, population=plan.gt_population,
+                           elites=min(8, plan.gt_population // 2), iterations=plan.gt_iterations)
+            self.record(preset, "gt-mpc", 0, gt, 0.0, time.perf_counter())
+
+    def gnn_row(self, preset: str, size: int) -> None:
+        """GNN-MPC with a GNN trained on a dataset of ``size`` transitions (made and trained here)."""
+        from billiards_env import datasets, get_config
+        from billiards_env.policies import DEFAULT_DATA_POLICY
+
+        from . import load_model
+        from .policies import MPCPolicy
+        from .training import TrainConfig, train
+
+        t0 = time.perf_counter()
+        n_seq = max(1, size // MAX_EPISODE_STEPS)
+        data = self.out / "data" / f"{preset}-{size}"
+        policy_name = DEFAULT_DATA_POLICY[get_config(preset).action_mode]
+        for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
+            if not (data / f"{split}.npz").is_file():
+                ds = datasets.generate(preset, policy_name, n, MAX_EPISODE_STEPS, seed=self.seed, split=split,
+                                       images=False, workers=2)
+                datasets.save(ds, data / f"{split}.npz")
+        run = self.out / "runs" / f"{preset}-{size}"
+        tc = TrainConfig(epochs=self.plan.gnn_epochs, steps_per_epoch=self.plan.gnn_epoch_steps, batch_size=256,
+                         rollout=1, eval_windows=500, max_minutes=self.plan.gnn_minutes, seed=self.seed)
+        result = train(data, run, tc, resume=True, progress=False, gifs=0, log=lambda s: None)
+        if result["interrupted"]:
+            raise KeyboardInterrupt
+        self.record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=self.seed, horizon=10), 0.0, t0)
+
+    def ppo_rows(self, preset: str) -> None:
+        """PPO at every budget: one run to the largest, the smaller budgets its snapshots on the way."""
+        from .baselines.ppo import PPOPolicy, read_policy_meta, train_ppo
+
+        budgets = [b for b in self.plan.ppo if not self.done(preset, "ppo", b)]
+        if not budgets:
+            return
+        run = self.out / "ppo" / preset
+        top = max(self.plan.ppo)
+        final = run / "policy.json"
+        if not (final.is_file() and read_policy_meta(final)["timesteps"] >= top):
+            final = train_ppo(preset, top, run, seed=self.seed, n_envs=2, eval_freq=max(top // 20, 2_000),
+                              checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets, resume=True)
+        for budget in budgets:
+            path = final if budget == top else run / f"snapshot-{budget}.json"
+            policy = PPOPolicy(path)
+            self.record(preset, "ppo", budget, policy, float(policy.meta["train_seconds"]), time.perf_counter())
+
+
+def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS, log=print,
+                plan: Plan | None = None) -> Path:
+    """Run the comparison into ``out`` (``plan``: QUICK or FULL by ``quick``); rerunning after an
+    interruption keeps the finished rows (``rows.json``) and continues the GNN training it was in
+    (``train --resume``)."""
+    plan = plan or (QUICK if quick else FULL)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    mode = {"quick": quick, "seed": seed, "plan": plan}
-    rows_path = out / "rows.json"
-    rows, elapsed_before = _load_rows(rows_path, mode)
-    if rows:
-        log(f"continuing {out}: {len(rows)} rows already measured ({rows_path})")
-    else:  # the datasets and runs below are reused on a rerun: mark the directory with the plan now
-        _save_rows(rows_path, mode, rows, 0.0)
-    done = {(r.preset, r.method, r.samples) for r in rows}
-    t_all = time.perf_counter() - elapsed_before
-    eval_seed = 10_000 + seed  # evaluation episodes differ from every training seed
-    episodes = plan["episodes"]
-
-    def record(preset, method, samples, policy, seconds_before: float, t0: float):
-        res = run_episodes(policy, preset, episodes, eval_seed, batch=10, record=True)
-        r = Row(preset, method, samples, float(res.rates.mean()),
-                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))),
-                seconds_before + time.perf_counter() - t0)
-        rows.append(r)
-        _save_rows(rows_path, mode, rows, time.perf_counter() - t_all)
-        write_gif(out / f"{preset}-{method}-{samples}.gif", res.frames)
-        log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
-            f"({r.seconds:.0f} s)")
-
+    comparison = _Comparison(out, plan, seed, log)
     for preset in presets:
-        cfg = get_config(preset)
-        if (preset, "random", 0) not in done:
-            record(preset, "random", 0, RandomPolicy(ego_action_space(cfg), seed=seed), 0.0, time.perf_counter())
-        if (preset, "gt-mpc", 0) not in done:
-            record(preset, "gt-mpc", 0, MPCPolicy(SimulatorModel(cfg), "cem", seed=seed, horizon=10,
-                                          population=plan["gt_population"], elites=min(8, plan["gt_population"] // 2),
-                                          iterations=plan.get("gt_iterations", 3)), 0.0, time.perf_counter())
-        for size in plan["gnn"]:
-            if (preset, "gnn-mpc", size) in done:
-                continue
-            t0 = time.perf_counter()
-            n_seq = max(1, size // 100)
-            data = out / "data" / f"{preset}-{size}"
-            policy_name = DEFAULT_DATA_POLICY[cfg.action_mode]
-            for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
-                if not (data / f"{split}.npz").is_file():
-                    ds = datasets.generate(preset, policy_name, n, 100, seed=seed, split=split, images=False,
-                                           workers=2)
-                    datasets.save(ds, data / f"{split}.npz")
-            run = out / "runs" / f"{preset}-{size}"
-            tc = TrainConfig(epochs=40, steps_per_epoch=plan.get("gnn_epoch_steps", 600), batch_size=256, rollout=1,
-                             eval_windows=500, max_minutes=plan["gnn_minutes"], seed=seed)
-            result = train(data, run, tc, resume=True, progress=False, gifs=0, log=lambda s: None)
-            if result["interrupted"]:
-                raise KeyboardInterrupt
-            record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=seed, horizon=10), 0.0, t0)
-        budgets = [b for b in plan["ppo"] if (preset, "ppo", b) not in done]
-        if budgets:
-            # one PPO run to the largest budget; the smaller budgets are its snapshots on the way
-            run = out / "ppo" / preset
-            top = max(plan["ppo"])
-            final = run / "policy.json"
-            if not (final.is_file() and json.loads(final.read_text())["timesteps"] >= top):
-                final = train_ppo(preset, top, run, seed=seed, n_envs=2, eval_freq=max(top // 20, 2_000),
-                                  checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets,
-                                  resume=True)
-            for budget in budgets:
-                path = final if budget == top else run / f"snapshot-{budget}.json"
-                meta = json.loads(path.read_text())
-                record(preset, "ppo", budget, PPOPolicy(path), float(meta.get("train_seconds", 0.0)),
-                       time.perf_counter())
-    return write_compare_report(rows, out, quick, time.perf_counter() - t_all)
+        comparison.baselines(preset)
+        for size in plan.gnn:
+            if not comparison.done(preset, "gnn-mpc", size):
+                comparison.gnn_row(preset, size)
+        comparison.ppo_rows(preset)
+    return write_compare_report(comparison.rows, out, plan, time.perf_counter() - comparison.t_all)
 
 
 def efficiency(rows: list[Row], preset: str) -> str:
@@ -158,7 +207,7 @@ def efficiency(rows: list[Row], preset: str) -> str:
     return f"PPO needed {match.samples:,} samples to match GNN-MPC@{ref.samples:,}: {match.samples / ref.samples:.1f}x"
 
 
-def write_compare_report(rows: list[Row], out: Path, quick: bool, seconds: float) -> Path:
+def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -167,8 +216,8 @@ def write_compare_report(rows: list[Row], out: Path, quick: bool, seconds: float
     presets = sorted({r.preset for r in rows})
     fig, axes = plt.subplots(1, len(presets), figsize=(6 * len(presets), 4), squeeze=False)
     lines = ["# PPO vs MPC: collision rate against environment samples", "",
-             f"Mode: {'quick' if quick else 'full'}; total wall time {seconds / 60:.1f} min on this machine. "
-             "Collision rate: fraction of the 100 steps of an episode with an ego contact, mean and standard error "
+             f"Mode: {plan.name}; total wall time {seconds / 60:.1f} min on this machine. "
+             f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact, mean and standard error "
              "over the same seeded evaluation episodes for every method. Samples: environment steps used to train "
              "(PPO) or in the GNN's dataset (GNN-MPC); random and GT-MPC use none.", "",
              "| preset | method | samples | collision rate | s.e. | wall time (s) |", "|---|---|---|---|---|---|"]
@@ -190,12 +239,6 @@ def write_compare_report(rows: list[Row], out: Path, quick: bool, seconds: float
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = out / ".comparison.png.tmp.png"
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, out / "comparison.png")
+    save_figure(fig, out / "comparison.png")
     lines += ["", "Plot: `comparison.png`; one GIF per method and budget: `PRESET-METHOD-SAMPLES.gif`.", ""]
-    report = out / "report.md"
-    (out / ".report.md.tmp").write_text("\n".join(lines))
-    os.replace(out / ".report.md.tmp", report)
-    return report
+    return atomic_write(out / "report.md", "\n".join(lines))

@@ -8,16 +8,31 @@ scales with the batch rather than with Python loops.
 from __future__ import annotations
 
 import csv
+import dataclasses
+import io
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from billiards_env import BilliardsEnv
+from billiards_env import MAX_EPISODE_STEPS, BilliardsEnv, ego_action_space, get_config
+
+from . import PRETRAINED, SimulatorModel, load_model, pretrained_path
+from .planning import CEMConfig, MCTSConfig
+from .policies import MPCPolicy, RandomPolicy
+from .storage import atomic_write, save_figure, write_gif
+
+#: evaluation environments are seeded with seed + EVAL_SEED_OFFSET (compare's episodes, PPO's
+#: evaluation env), apart from every training seed
+EVAL_SEED_OFFSET = 10_000
+#: the policies ``evaluate`` knows by name
+POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo")
+#: the planners of the MPC policies, with the config each takes
+PLANNERS: dict[str, type] = {"cem": CEMConfig, "mcts": MCTSConfig}
 
 
 @dataclass
@@ -54,7 +69,7 @@ def run_episodes(
     seed: int = 0,
     *,
     batch: int = 10,
-    steps: int = 100,
+    steps: int = MAX_EPISODE_STEPS,
     ball_policy: str = "passive",
     record: bool = False,
     method: str = "",
@@ -92,29 +107,23 @@ def run_episodes(
 
 def write_report(results: list[EvalResult], out: str | os.PathLike, title: str) -> Path:
     """table.md, results.csv, collision_rates.png and one GIF per method, atomically."""
-    from billiards_env.cli import write_gif
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = [r.row for r in results]
-    fields = list(rows[0])
-    tmp = out / ".results.csv.tmp"
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fields)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, out / "results.csv")
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(out / "results.csv", buf.getvalue())
     lines = [f"# {title}", "", "| method | horizon | episodes | collision rate | std | s.e. | latency median (ms) | "
              "latency p95 (ms) | batch K | decisions/s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['method']} | {r['horizon']} | {r['episodes']} | {r['collision_rate']:.4f} | {r['std']:.4f} "
                      f"| {r['se']:.4f} | {r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | {r['batch']} "
                      f"| {r['decisions_per_s']:.0f} |")
-    lines += ["", "Collision rate: fraction of the 100 steps of an episode with an ego contact (mean, std and "
-              "standard error over episodes). Latency: wall time of one predict call for K environments.", ""]
-    md = out / "table.md"
-    (out / ".table.md.tmp").write_text("\n".join(lines))
-    os.replace(out / ".table.md.tmp", md)
+    lines += ["", f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact (mean, "
+              "std and standard error over episodes). Latency: wall time of one predict call for K environments.", ""]
+    md = atomic_write(out / "table.md", "\n".join(lines))
     _plot(rows, out / "collision_rates.png", title)
     for r in results:
         if r.frames:
@@ -136,7 +145,77 @@ def _plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     ax.set(ylabel="collision rate", title=title)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
+
+
+def gnn_model(preset: str, source: str | os.PathLike | None = None):
+    """The GNN a preset plans with: ``source`` (a run directory or checkpoint .json, or a shipped
+    model's name), else the shipped model of the preset, else the one of its action mode (a GNN
+    runs on any number of balls)."""
+    mode = get_config(preset).action_mode
+    source = str(source) if source else (preset if preset in PRETRAINED else f"avoid-{mode}")
+    if source not in PRETRAINED and not Path(source).exists():
+        raise ValueError(f"no GNN for preset {preset}: pass --model (a run directory or checkpoint .json)")
+    model = load_model(pretrained_path(source) if source in PRETRAINED else source)
+    if model.config.action_mode != mode:
+        raise ValueError(f"model {source} was trained for {model.config.action_mode} actions, preset {preset} has {mode}")
+    return model
+
+
+def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, ball_policy: str = "passive",
+                planner: str = "cem", planner_config: CEMConfig | MCTSConfig | None = None,
+                model: str | os.PathLike | None = None, ppo_model: str | os.PathLike | None = None):
+    """A policy of :data:`POLICIES` for ``preset``. MPC plans with ``planner`` configured by
+    ``planner_config`` (its defaults if None), whose horizon (MCTS: tree depth) is ``horizon``;
+    ``model`` is the GNN (see :func:`gnn_model`), ``ppo_model`` a policy.json of ``ppo train``."""
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; choose from {list(POLICIES)}")
+    if name == "random":
+        return RandomPolicy(ego_action_space(get_config(preset)), seed=seed)
+    if name == "ppo":
+        from .baselines.ppo import PPOPolicy
+
+        if not ppo_model:
+            raise ValueError("--policy ppo needs --ppo-model (a policy.json written by `gnn-agent ppo train`)")
+        return PPOPolicy(ppo_model)
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; choose from {list(PLANNERS)}")
+    world = SimulatorModel(preset, ball_policy=ball_policy, seed=seed) if name == "gt-mpc" else gnn_model(preset, model)
+    config = planner_config if planner_config is not None else PLANNERS[planner]()
+    config = dataclasses.replace(config, **{"depth" if planner == "mcts" else "horizon": horizon})
+    return MPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
+
+
+def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[int] = (10,), *, episodes: int = 100,
+                      seed: int = 0, batch: int = 10, ball_policy: str = "passive", gifs: bool = True,
+                      progress: bool = False, log: Callable[[str], None] | None = None,
+                      **policy_options: Any) -> list[EvalResult]:
+    """Run every method (the MPC ones at every horizon) on the same seeded episodes;
+    ``policy_options`` go to :func:`make_policy`."""
+    unknown = [m for m in methods if m not in POLICIES]
+    if unknown:
+        raise ValueError(f"unknown policy {unknown}; choose from {list(POLICIES)}")
+    if any(h < 1 for h in horizons):
+        raise ValueError("horizons must be positive")
+    results = []
+    for method in methods:
+        for h in ([None] if method in ("random", "ppo") else horizons):
+            policy = make_policy(method, preset, h or 1, seed=seed, ball_policy=ball_policy, **policy_options)
+            bar = _progress_bar(episodes, f"{method} H={h or '-'}") if progress else None
+            res = run_episodes(policy, preset, episodes, seed, batch=batch, ball_policy=ball_policy, record=gifs,
+                               method=method, horizon=h, progress=bar.update if bar else None)
+            if bar:
+                bar.close()
+            if log is not None:
+                r = res.row
+                log(f"{method:8s} H={h if h else '-':>3} collision rate {r['collision_rate']:.4f} +- {r['se']:.4f} "
+                    f"latency {r['latency_median_ms']:.1f} ms (p95 {r['latency_p95_ms']:.1f}), "
+                    f"{r['decisions_per_s']:.0f} decisions/s with K={r['batch']}")
+            results.append(res)
+    return results
+
+
+def _progress_bar(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="episode", leave=False)

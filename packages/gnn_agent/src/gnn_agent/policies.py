@@ -8,6 +8,7 @@ import numpy as np
 
 from .models.base import WorldModel
 from .planning.cem import CEMConfig, CEMPlanner
+from .planning.objective import ActionSpec, CostFunction, avoidance_cost
 
 
 class MPCPolicy:
@@ -17,22 +18,26 @@ class MPCPolicy:
     planned together in one batched model call per CEM iteration. Returns an int
     (discrete) or a (2,) array per environment, as the env's action space expects.
     With the true simulator (:class:`~gnn_agent.SimulatorModel`) this is the
-    ground-truth MPC baseline.
+    ground-truth MPC baseline. ``cost`` and ``action_spec`` go to the planner
+    (defaults: the avoidance cost, the model's actions); ``planner_kwargs`` are
+    fields of its config (:class:`CEMConfig`, :class:`~gnn_agent.planning.MCTSConfig`).
     """
 
-    def __init__(self, model: WorldModel, planner: str | Any = "cem", seed: int | None = 0, **planner_kwargs: Any):
+    def __init__(self, model: WorldModel, planner: str | Any = "cem", seed: int | None = 0, *,
+                 cost: CostFunction = avoidance_cost, action_spec: ActionSpec | None = None, **planner_kwargs: Any):
         self.model = model
+        spec = action_spec or ActionSpec.for_model(model)
         if planner == "cem":
-            self.planner = CEMPlanner(model, CEMConfig(**planner_kwargs), seed=seed)
+            self.planner = CEMPlanner(model, CEMConfig(**planner_kwargs), seed=seed, cost=cost, action_spec=spec)
         elif planner == "mcts":
             from .planning.mcts import MCTSConfig, MCTSPlanner
 
-            self.planner = MCTSPlanner(model, MCTSConfig(**planner_kwargs), seed=seed)
+            self.planner = MCTSPlanner(model, MCTSConfig(**planner_kwargs), seed=seed, cost=cost, action_spec=spec)
         elif hasattr(planner, "plan"):
             self.planner = planner
         else:
             raise ValueError(f"planner must be 'cem', 'mcts' or an object with plan(), got {planner!r}")
-        self.discrete = model.config.action_mode == "discrete"
+        self.discrete = spec.discrete
 
     def reset(self) -> None:
         self.planner.reset()

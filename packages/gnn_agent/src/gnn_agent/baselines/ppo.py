@@ -20,11 +20,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import SafetensorError
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
 
 from billiards_env import GYM_IDS
 
+from ..storage import remove_stale_blobs, sha256_bytes, write_blob, write_json
+from ..training.checkpoint import CheckpointError
+
 PRESET_IDS = {preset: env_id for env_id, preset in GYM_IDS.items()}
+POLICY_FORMAT = "gnn-agent-ppo-policy"
+#: 2: the weights file is named by its hash and the JSON keeps that hash
+POLICY_FORMAT_VERSION = 2
 
 
 def _env_factory(preset: str, seed: int, ball_policy: str):
@@ -50,54 +58,28 @@ def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str =
     return SubprocVecEnv(fns, start_method="spawn") if n_envs > 1 else DummyVecEnv(fns)
 
 
-def train_ppo(
-    preset: str,
-    timesteps: int,
-    out: str | os.PathLike,
-    *,
-    seed: int = 0,
-    n_envs: int = 2,
-    ball_policy: str = "passive",
-    eval_freq: int = 10_000,
-    eval_episodes: int = 10,
-    checkpoint_freq: int = 50_000,
-    tensorboard: bool = False,
-    progress: bool = True,
-    ppo_kwargs: dict[str, Any] | None = None,
-    snapshots: list[int] | tuple[int, ...] = (),
-    resume: bool = False,
-) -> Path:
-    """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
+class _Clock:
+    """Training seconds over every call that led to a policy (carried in the SB3 zips)."""
 
-    ``snapshots``: also export the policy as ``snapshot-STEPS.{json,safetensors}``
-    as soon as that many env steps were collected (PPO's learning curve from one
-    run; each snapshot's JSON records the steps and the training seconds so far).
-    ``resume``: continue from the newest of ``interrupted.zip`` (written on
-    Ctrl-C), ``final.zip`` and the periodic checkpoints in ``out``, up to
-    ``timesteps`` in all (the environments start new episodes, so this is not
-    bit-identical to an uninterrupted run). ``train_seconds`` counts every call that
-    led to the policy: it travels in the SB3 zips as the model attribute ``train_seconds``.
-    """
-    from stable_baselines3 import PPO
+    def __init__(self, before: float = 0.0) -> None:
+        self.before, self.t0 = before, time.perf_counter()
+
+    def start(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def seconds(self) -> float:
+        return self.before + time.perf_counter() - self.t0
+
+
+def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock, eval_env, *, n_envs: int,
+               eval_freq: int, eval_episodes: int, checkpoint_freq: int, progress: bool, snapshots) -> list:
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
-
-    if timesteps < 1 or n_envs < 1:
-        raise ValueError("timesteps and n_envs must be >= 1")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    venv = make_vec_env(preset, n_envs, seed, ball_policy)
-    eval_env = make_vec_env(preset, 1, seed + 10_000, ball_policy)
-
-    clock = {"before": 0.0, "t0": time.perf_counter()}
-
-    def seconds() -> float:
-        return clock["before"] + time.perf_counter() - clock["t0"]
 
     class Clock(BaseCallback):
         """Keeps ``model.train_seconds`` current, so that every checkpoint zip carries it."""
 
         def _on_step(self) -> bool:
-            self.model.train_seconds = seconds()
+            self.model.train_seconds = clock.seconds()
             return True
 
     class Progress(BaseCallback):
@@ -124,7 +106,7 @@ def train_ppo(
         def _export_due(self) -> None:
             while self.todo and self.num_timesteps >= self.todo[0]:
                 export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset,
-                              timesteps=int(self.num_timesteps), train_seconds=seconds())
+                              timesteps=int(self.num_timesteps), train_seconds=clock.seconds())
                 self.todo.pop(0)
 
         def _on_rollout_start(self) -> None:
@@ -136,19 +118,7 @@ def train_ppo(
         def _on_training_end(self) -> None:
             self._export_due()
 
-    kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
-    latest = latest_checkpoint(out) if resume else None
-    if latest is not None:
-        model = PPO.load(latest, env=venv, device="cpu",
-                         tensorboard_log=str(out / "tensorboard") if tensorboard else None)
-        if progress:
-            print(f"resuming {latest} at step {model.num_timesteps:,}")
-    else:
-        model = PPO("MlpPolicy", venv, seed=seed, verbose=0,
-                    tensorboard_log=str(out / "tensorboard") if tensorboard else None, **kwargs)
-    start = int(model.num_timesteps)
-    clock["before"] = float(getattr(model, "train_seconds", 0.0)) if latest is not None else 0.0
-    callbacks = [
+    return [
         Clock(),
         EvalCallback(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(eval_freq // n_envs, 1),
                      best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0),
@@ -157,15 +127,75 @@ def train_ppo(
         Progress(),
         Snapshots(),
     ]
+
+
+def _load_or_create(out: Path, venv, *, seed: int, resume: bool, tensorboard: bool, progress: bool,
+                    ppo_kwargs: dict[str, Any] | None):
+    """-> (model, seconds of training it carries): the newest checkpoint with ``resume``, else a new PPO."""
+    from stable_baselines3 import PPO
+
+    log_dir = str(out / "tensorboard") if tensorboard else None
+    latest = latest_checkpoint(out) if resume else None
+    if latest is None:
+        kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
+        return PPO("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs), 0.0
+    model = PPO.load(latest, env=venv, device="cpu", tensorboard_log=log_dir)
+    if progress:
+        print(f"resuming {latest} at step {model.num_timesteps:,}")
+    return model, float(getattr(model, "train_seconds", 0.0))
+
+
+def train_ppo(
+    preset: str,
+    timesteps: int,
+    out: str | os.PathLike,
+    *,
+    seed: int = 0,
+    n_envs: int = 2,
+    ball_policy: str = "passive",
+    eval_freq: int = 10_000,
+    eval_episodes: int = 10,
+    checkpoint_freq: int = 50_000,
+    tensorboard: bool = False,
+    progress: bool = True,
+    ppo_kwargs: dict[str, Any] | None = None,
+    snapshots: list[int] | tuple[int, ...] = (),
+    resume: bool = False,
+) -> Path:
+    """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
+
+    ``snapshots``: also export the policy as ``snapshot-STEPS.json`` (and its weights)
+    as soon as that many env steps were collected (PPO's learning curve from one
+    run; each snapshot's JSON records the steps and the training seconds so far).
+    ``resume``: continue from the newest of ``interrupted.zip`` (written on
+    Ctrl-C), ``final.zip`` and the periodic checkpoints in ``out``, up to
+    ``timesteps`` in all (the environments start new episodes, so this is not
+    bit-identical to an uninterrupted run). ``train_seconds`` counts every call that
+    led to the policy: it travels in the SB3 zips as the model attribute ``train_seconds``.
+    """
+    if timesteps < 1 or n_envs < 1:
+        raise ValueError("timesteps and n_envs must be >= 1")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    venv = make_vec_env(preset, n_envs, seed, ball_policy)
+    from ..evaluation import EVAL_SEED_OFFSET
+
+    eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy)
+    model, before = _load_or_create(out, venv, seed=seed, resume=resume, tensorboard=tensorboard, progress=progress,
+                                    ppo_kwargs=ppo_kwargs)
+    start, clock = int(model.num_timesteps), _Clock(before)
+    callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, n_envs=n_envs, eval_freq=eval_freq,
+                           eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq, progress=progress,
+                           snapshots=snapshots)
     try:
         with warnings.catch_warnings():
             # a 1-process evaluation env beside the SubprocVecEnv is intended
             warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
-            clock["t0"] = time.perf_counter()
+            clock.start()
             model.learn(total_timesteps=max(timesteps - start, 0), callback=callbacks, reset_num_timesteps=start == 0)
-            model.train_seconds = seconds()
+            model.train_seconds = clock.seconds()
     except KeyboardInterrupt:
-        model.train_seconds = seconds()
+        model.train_seconds = clock.seconds()
         model.save(out / "interrupted")
         print(f"interrupted at step {model.num_timesteps:,}: saved {out / 'interrupted.zip'}; "
               "continue with --resume")
@@ -188,26 +218,70 @@ def latest_checkpoint(out: str | os.PathLike) -> Path | None:
 
 
 def export_policy(model, path: str | os.PathLike, **info: Any) -> Path:
-    """The policy network as safetensors + JSON (spaces and architecture), atomically."""
+    """The policy network as safetensors + JSON (spaces, architecture, the weights' hash), one
+    atomic unit: the weights file is named by its hash, the JSON replaced last."""
     path = Path(path)
-    weights = path.with_suffix(".safetensors")
-    tmp = weights.with_name(f".{weights.name}.tmp")
-    save_file({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}, str(tmp))
-    os.replace(tmp, weights)
+    directory, stem = path.parent, path.name
+    data = save_bytes({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()})
+    weights, sha = write_blob(directory, stem, ".safetensors", data)
     space = model.action_space
     meta = {
-        "format": "gnn-agent-ppo-policy",
+        "format": POLICY_FORMAT,
+        "format_version": POLICY_FORMAT_VERSION,
         "obs_dim": int(np.prod(model.observation_space.shape)),
         "action": {"type": "discrete", "n": int(space.n)} if isinstance(space, gym.spaces.Discrete)
         else {"type": "box", "low": space.low.tolist(), "high": space.high.tolist()},
-        "weights": weights.name,
+        "weights": weights,
+        "weights_sha256": sha,
         **info,
     }
-    js = path.with_suffix(".json")
-    tmp = js.with_name(f".{js.name}.tmp")
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, js)
+    js = write_json(path.with_suffix(".json"), meta)
+    remove_stale_blobs(directory, stem, {weights})
     return js
+
+
+def read_policy_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON of an exported policy, every field checked (CheckpointError naming the first bad one)."""
+    path = Path(path)
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such policy") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: policy config is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
+        raise CheckpointError(f"{path}: not an exported PPO policy")
+    if meta.get("format_version") != POLICY_FORMAT_VERSION:
+        raise CheckpointError(f"{path}: PPO policy format {meta.get('format_version')!r}; this gnn-agent reads "
+                              f"format {POLICY_FORMAT_VERSION} only: export it again (`gnn-agent ppo train --resume`)")
+
+    def bad(field: str, want: str):
+        return CheckpointError(f"{path}: {field} must be {want}, got {meta.get(field)!r}")
+
+    def count(x: object) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+    if not count(meta.get("obs_dim")):
+        raise bad("obs_dim", "a positive int")
+    a = meta.get("action")
+    box = isinstance(a, dict) and a.get("type") == "box" and all(
+        isinstance(a.get(k), list) and len(a[k]) >= 1 and all(isinstance(x, int | float) for x in a[k])
+        for k in ("low", "high")) and len(a["low"]) == len(a["high"])
+    if not (box or isinstance(a, dict) and a.get("type") == "discrete" and count(a.get("n"))):
+        raise bad("action", "{'type': 'discrete', 'n': N} or {'type': 'box', 'low': [...], 'high': [...]}")
+    name = meta.get("weights")
+    if not isinstance(name, str) or Path(name).name != name or name.startswith(".") or \
+            not name.endswith(".safetensors"):
+        raise bad("weights", "a .safetensors file name beside the JSON")
+    sha = meta.get("weights_sha256")
+    if not (isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)):
+        raise bad("weights_sha256", "64 hex digits")
+    for key in ("timesteps",):
+        if not (isinstance(meta.get(key), int) and meta[key] >= 0):
+            raise bad(key, "an int >= 0")
+    if not (isinstance(meta.get("train_seconds"), int | float) and meta["train_seconds"] >= 0):
+        raise bad("train_seconds", "a number >= 0")
+    return meta
 
 
 class PPOPolicy:
@@ -220,15 +294,23 @@ class PPOPolicy:
         from stable_baselines3.common.policies import ActorCriticPolicy
 
         path = Path(path)
-        meta = json.loads(path.read_text())
-        if meta.get("format") != "gnn-agent-ppo-policy":
-            raise ValueError(f"{path}: not an exported PPO policy")
+        meta = read_policy_meta(path)
         obs_space = gym.spaces.Box(-np.inf, np.inf, (meta["obs_dim"],), np.float32)
         a = meta["action"]
         act_space = (gym.spaces.Discrete(a["n"]) if a["type"] == "discrete"
                      else gym.spaces.Box(np.array(a["low"], np.float32), np.array(a["high"], np.float32)))
         self.policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0)
-        self.policy.load_state_dict(load_file(str(path.with_name(meta["weights"]))))
+        weights = path.with_name(meta["weights"])
+        try:
+            data = weights.read_bytes()
+        except FileNotFoundError:
+            raise CheckpointError(f"{weights}: missing weights of the policy") from None
+        if sha256_bytes(data) != meta["weights_sha256"]:
+            raise CheckpointError(f"{weights}: does not match its policy config (corrupt or from another export)")
+        try:
+            self.policy.load_state_dict(load_bytes(data))
+        except (SafetensorError, RuntimeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: weights do not fit the policy config ({exc})") from None
         self.policy.set_training_mode(False)
         self.meta = meta
 

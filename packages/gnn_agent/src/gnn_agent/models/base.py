@@ -18,6 +18,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from billiards_env import BilliardsConfig
+from billiards_env.physics import N_DISCRETE_ACTIONS
 
 
 @runtime_checkable
@@ -25,6 +26,8 @@ class WorldModel(Protocol):
     """What planners see of a model."""
 
     config: BilliardsConfig
+    #: True if the model takes any number of balls, False if only ``config.n_balls``
+    any_n: bool
 
     @property
     def action_dim(self) -> int: ...
@@ -35,10 +38,10 @@ class WorldModel(Protocol):
 
 
 def action_dim(config: BilliardsConfig) -> int:
-    return 9 if config.action_mode == "discrete" else 2
+    return N_DISCRETE_ACTIONS if config.action_mode == "discrete" else 2
 
 
-def one_hot(indices: np.ndarray, n: int = 9) -> np.ndarray:
+def one_hot(indices: np.ndarray, n: int = N_DISCRETE_ACTIONS) -> np.ndarray:
     """(..., ) integer actions -> (..., n) float32 one-hot rows."""
     indices = np.asarray(indices)
     out = np.zeros((*indices.shape, n), dtype=np.float32)
@@ -49,7 +52,7 @@ def one_hot(indices: np.ndarray, n: int = 9) -> np.ndarray:
 def check_rollout_args(model: WorldModel, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     states = np.asarray(states, dtype=np.float64)
     actions = np.asarray(actions)
-    n = model.config.n_balls if not getattr(model, "any_n", False) else states.shape[-2]
+    n = states.shape[-2] if model.any_n else model.config.n_balls
     if states.ndim != 3 or states.shape[1:] != (n, 4):
         raise ValueError(f"states must have shape (B, {n}, 4), got {states.shape}")
     if actions.ndim != 3 or actions.shape[0] != states.shape[0] or actions.shape[2] != model.action_dim:

@@ -1,5 +1,5 @@
-"""The true simulator as a world model: a pool of billiards_env physics worlds
-driven by set_state / step. It matches ``env.step`` exactly, the scripted
+"""The true simulator as a world model: one billiards_env physics world driven
+by set_state / step. It matches ``env.step`` exactly, the scripted
 balls included: pass the env's ``ball_policy``."""
 
 from __future__ import annotations
@@ -26,11 +26,10 @@ class SimulatorModel:
 
     def __init__(self, config: BilliardsConfig | str, ball_policy: str = "passive", seed: int = 0) -> None:
         self.config = get_config(config)
-        self.ball_policy_name = ball_policy
         self._ball_policy = get_ball_policy(ball_policy)
         self._passive = ball_policy == "passive"
         self._rng = np.random.default_rng(seed)
-        self.worlds: list[World] = [World(self.config)]
+        self.world = World(self.config)
 
     @property
     def action_dim(self) -> int:
@@ -46,7 +45,7 @@ class SimulatorModel:
         b, h = actions.shape[:2]
         out = np.empty((b, h, self.config.n_balls, 4))
         contact = np.zeros((b, h))
-        world = self.worlds[0]
+        world = self.world
         for i in range(b):
             world.set_state(states[i])
             state = states[i]

@@ -5,10 +5,13 @@ sequence found, and a warm start from the shifted last plan.
 
 One ``plan`` call plans for K environments at once: every iteration sends all
 K x population candidate sequences to the world model in a single batched
-``rollout``. Cost of a sequence: the predicted contacts over the horizon,
-optionally discounted; a NaN or diverged rollout costs +inf (ranks worst).
-Discrete actions use a categorical distribution per time step instead of a
-Gaussian (samples are one-hot rows).
+``rollout``. Cost of a sequence: the sum over the horizon, optionally
+discounted, of a cost function of the predicted steps (default: the predicted
+contacts, :func:`~gnn_agent.planning.objective.avoidance_cost`); a NaN or
+diverged rollout costs +inf (ranks worst). The actions come from an
+:class:`~gnn_agent.planning.objective.ActionSpec`; discrete actions use a
+categorical distribution per time step instead of a Gaussian (samples are
+one-hot rows).
 """
 
 from __future__ import annotations
@@ -18,14 +21,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.base import WorldModel, one_hot
+from ..options import option, positive_int
+from .objective import ActionSpec, CostFunction, avoidance_cost
 
 
 @dataclass
 class CEMConfig:
     horizon: int = 10
-    population: int = 64
-    elites: int = 8
-    iterations: int = 3
+    population: int = option(64, "CEM: candidate sequences per iteration", positive_int)
+    elites: int = option(8, "CEM: best candidates that update the distribution", positive_int)
+    iterations: int = option(3, "CEM: iterations per decision", positive_int)
     population_decay: float = 1.0  # iCEM gamma: population shrinks by this factor per iteration
     noise_beta: float = 1.0  # colored noise exponent (0: white, 2: smoother)
     init_std: float = 0.5  # initial std, in units of the action bound
@@ -66,23 +71,27 @@ def colored_noise(beta: float, shape: tuple[int, ...], rng: np.random.Generator)
     return x / (np.sqrt((weights * scale**2).sum()) / n)
 
 
-def sequence_cost(p_contact: np.ndarray, discount: float) -> np.ndarray:
-    """(..., H) contact probabilities -> (...) cost; non-finite rollouts cost +inf."""
-    weights = discount ** np.arange(p_contact.shape[-1])
-    cost = (p_contact * weights).sum(-1)
+def sequence_cost(step_costs: np.ndarray, discount: float) -> np.ndarray:
+    """(..., H) costs of the steps -> (...) cost of the sequences; non-finite rollouts cost +inf."""
+    weights = discount ** np.arange(step_costs.shape[-1])
+    cost = (step_costs * weights).sum(-1)
     return np.where(np.isfinite(cost), cost, np.inf)
 
 
 class CEMPlanner:
-    """``plan(states (K, n, 4)) -> actions (K, A)``; keeps a warm-start plan per environment."""
+    """``plan(states (K, n, 4)) -> actions (K, A)``; keeps a warm-start plan per environment.
 
-    def __init__(self, model: WorldModel, config: CEMConfig | None = None, seed: int | None = 0) -> None:
+    ``cost`` scores the predicted steps (default: the contact probabilities); ``action_spec``
+    the actions to search (default: the model's, :meth:`ActionSpec.for_model`)."""
+
+    def __init__(self, model: WorldModel, config: CEMConfig | None = None, seed: int | None = 0, *,
+                 cost: CostFunction = avoidance_cost, action_spec: ActionSpec | None = None) -> None:
         self.model = model
         self.cfg = config or CEMConfig()
         self.cfg.validate()
-        self.discrete = model.config.action_mode == "discrete"
-        self.bound = 1.0 if self.discrete else float(model.config.ego_action_bound)
-        self.dim = model.action_dim
+        self.cost = cost
+        self.spec = action_spec or ActionSpec.for_model(model)
+        self.discrete, self.bound, self.dim = self.spec.discrete, self.spec.bound, self.spec.dim
         self.rng = np.random.default_rng(seed)
         self.reset()
 
@@ -129,8 +138,8 @@ class CEMPlanner:
             if it == cfg.iterations - 1 and not self.discrete:
                 cand = np.concatenate([cand, mean[:, None]], axis=1)  # iCEM: also try the mean
             c = cand.shape[1]
-            _, p = self.model.rollout(np.repeat(states, c, axis=0), cand.reshape(k * c, cfg.horizon, self.dim))
-            cost = sequence_cost(p.reshape(k, c, cfg.horizon), cfg.discount)
+            pred, p = self.model.rollout(np.repeat(states, c, axis=0), cand.reshape(k * c, cfg.horizon, self.dim))
+            cost = sequence_cost(self.cost(pred, p).reshape(k, c, cfg.horizon), cfg.discount)
             # break ties between equal costs (common with the true simulator) at random
             order = np.argsort(cost + 1e-9 * self.rng.random(cost.shape), axis=1)
             elite_idx = order[:, : cfg.elites]

@@ -1,11 +1,12 @@
-"""Monte-Carlo tree search over the 9 discrete actions, on any world model.
+"""Monte-Carlo tree search over discrete actions (STOVE's 9), on any world model.
 
 STOVE's settings by default: 100 expansions per decision, tree depth 10,
 random rollouts of 20 steps, UCT constant c = 1, discount 0.95. The reward of
-a step is minus its predicted contact probability. An expansion evaluates all
-9 children of a leaf at once, and the K trees of K environments expand side by
-side: each expansion is one batched model call for the K x 9 children and one
-for their K x 9 random rollouts.
+a step is minus its cost (default: the predicted contact probability,
+:func:`~gnn_agent.planning.objective.avoidance_cost`). An expansion evaluates
+all children of a leaf at once, and the K trees of K environments expand side
+by side: each expansion is one batched model call for the K x 9 children and
+one for their K x 9 random rollouts.
 """
 
 from __future__ import annotations
@@ -16,24 +17,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.base import WorldModel, one_hot
-
-N_ACTIONS = 9
+from ..options import nonnegative_int, option, positive_int
+from .objective import ActionSpec, CostFunction, avoidance_cost
 
 
 @dataclass
 class MCTSConfig:
-    expansions: int = 100
+    expansions: int = option(100, "MCTS: expansions per decision", positive_int)
     depth: int = 10
-    rollout_steps: int = 20
+    rollout_steps: int = option(20, "MCTS: random-rollout steps from each new leaf", nonnegative_int)
     c: float = 1.0
     discount: float = 0.95
+    #: the cost of a step whose predicted cost is NaN: the avoidance cost's worst, a sure contact
+    nan_cost: float = 1.0
 
     def validate(self) -> None:
         for name in ("expansions", "depth"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
-        if self.rollout_steps < 0 or not 0 < self.discount <= 1 or self.c < 0:
-            raise ValueError("rollout_steps >= 0, 0 < discount <= 1 and c >= 0 are required")
+        if self.rollout_steps < 0 or not 0 < self.discount <= 1 or self.c < 0 or not math.isfinite(self.nan_cost):
+            raise ValueError("rollout_steps >= 0, 0 < discount <= 1, c >= 0 and a finite nan_cost are required")
 
 
 class _Node:
@@ -49,12 +52,14 @@ class _Node:
 
 
 class MCTSPlanner:
-    """``plan(states (K, n, 4)) -> one-hot actions (K, 9)``."""
+    """``plan(states (K, n, 4)) -> one-hot actions (K, A)``; ``cost`` and ``action_spec`` as in CEM."""
 
-    def __init__(self, model: WorldModel, config: MCTSConfig | None = None, seed: int | None = 0) -> None:
-        if model.config.action_mode != "discrete":
+    def __init__(self, model: WorldModel, config: MCTSConfig | None = None, seed: int | None = 0, *,
+                 cost: CostFunction = avoidance_cost, action_spec: ActionSpec | None = None) -> None:
+        self.spec = action_spec or ActionSpec.for_model(model)
+        if not self.spec.discrete:
             raise ValueError("MCTS plans over discrete actions; use CEM for continuous ones")
-        self.model = model
+        self.model, self.cost = model, cost
         self.cfg = config or MCTSConfig()
         self.cfg.validate()
         self.rng = np.random.default_rng(seed)
@@ -68,11 +73,8 @@ class MCTSPlanner:
         while node.children is not None:
             log_n = math.log(max(node.visits, 1))
             best, best_score = None, -math.inf
-            for child in node.children:
-                if child.visits == 0:
-                    score = math.inf
-                else:
-                    score = child.reward + self.cfg.discount * child.value() + self.cfg.c * math.sqrt(log_n / child.visits)
+            for child in node.children:  # every child has a visit: its rollout at expansion
+                score = child.reward + self.cfg.discount * child.value() + self.cfg.c * math.sqrt(log_n / child.visits)
                 score += 1e-9 * self.rng.random()  # random tie-break
                 if score > best_score:
                     best, best_score = child, score
@@ -92,7 +94,8 @@ class MCTSPlanner:
         states = np.asarray(states, dtype=np.float64)
         k = states.shape[0]
         roots = [_Node(states[i], 0.0, 0) for i in range(k)]
-        actions = one_hot(np.arange(N_ACTIONS))[:, None]  # (9, 1, 9)
+        n_actions = self.spec.dim
+        actions = one_hot(np.arange(n_actions), n_actions)[:, None]  # (A, 1, A)
         gammas = cfg.discount ** np.arange(cfg.rollout_steps)
         for _ in range(cfg.expansions):
             paths = [self._select(root) for root in roots]
@@ -103,18 +106,18 @@ class MCTSPlanner:
             if not grow:
                 continue
             leaves = np.stack([paths[i][-1].state for i in grow])
-            nxt, p1 = self.model.rollout(np.repeat(leaves, N_ACTIONS, axis=0), np.tile(actions, (len(grow), 1, 1)))
+            nxt, p1 = self.model.rollout(np.repeat(leaves, n_actions, axis=0), np.tile(actions, (len(grow), 1, 1)))
             children = nxt[:, 0]
-            rewards = -np.nan_to_num(p1[:, 0], nan=1.0)
+            rewards = -np.nan_to_num(self.cost(nxt, p1)[:, 0], nan=cfg.nan_cost)
             if cfg.rollout_steps:
-                rand = one_hot(self.rng.integers(N_ACTIONS, size=(len(children), cfg.rollout_steps)))
-                _, pr = self.model.rollout(children, rand)
-                values = -(np.nan_to_num(pr, nan=1.0) * gammas).sum(-1)
+                rand = one_hot(self.rng.integers(n_actions, size=(len(children), cfg.rollout_steps)), n_actions)
+                pred, pr = self.model.rollout(children, rand)
+                values = -(np.nan_to_num(self.cost(pred, pr), nan=cfg.nan_cost) * gammas).sum(-1)
             else:
                 values = np.zeros(len(children))
             for j, i in enumerate(grow):
                 leaf = paths[i][-1]
-                sl = slice(j * N_ACTIONS, (j + 1) * N_ACTIONS)
+                sl = slice(j * n_actions, (j + 1) * n_actions)
                 leaf.children = [_Node(s, float(r), leaf.depth + 1) for s, r in zip(children[sl], rewards[sl])]
                 for child, v in zip(leaf.children, values[sl]):
                     child.visits, child.value_sum = 1, float(v)
@@ -124,5 +127,4 @@ class MCTSPlanner:
         for root in roots:
             q = np.array([c.reward + cfg.discount * c.value() for c in root.children])
             choice.append(int(self.rng.choice(np.flatnonzero(q >= q.max() - 1e-12))))
-        self.last_values = [max(c.reward + cfg.discount * c.value() for c in r.children) for r in roots]
-        return one_hot(np.array(choice))
+        return one_hot(np.array(choice), n_actions)

@@ -3,7 +3,7 @@
 from .checkpoint import CheckpointError, load_network, save_checkpoint
 from .data import Windows
 from .metrics import auc, constant_velocity, evaluate
-from .trainer import TrainConfig, train
+from .trainer import TrainConfig, TrainingError, train
 
-__all__ = ["CheckpointError", "TrainConfig", "Windows", "auc", "constant_velocity", "evaluate", "load_network",
+__all__ = ["CheckpointError", "TrainConfig", "TrainingError", "Windows", "auc", "constant_velocity", "evaluate", "load_network",
            "save_checkpoint", "train"]

@@ -32,27 +32,25 @@ class Windows:
     def length(self) -> int:
         return self.actions.shape[1]
 
-    def stats(self, targets, free_ego_only: bool = False) -> dict[str, object]:
+    def stats(self, targets) -> dict[str, object]:
         """Velocity scale and mean/std of the network's targets ``targets(states, actions,
-        next_states)`` (:meth:`InteractionNetwork.targets`); with ``free_ego_only`` the ego's
-        figures leave out the steps where it touched a ball, and ``loss_std`` is the other
-        balls' std for every ball."""
+        next_states)`` (:meth:`InteractionNetwork.targets`). The ego's figures leave out the
+        steps where it touched a ball (the stopped branch covers those), and ``loss_std`` is the
+        other balls' std for every ball: one unit for all, as the position RMSE weighs them (the
+        ego's std over every step is about 6 times theirs)."""
         vel = self.seq[..., 2:]
         nxt, cur = self.seq[:, 1:], self.seq[:, :-1]
         n = cur.shape[2]
         delta = targets(cur.reshape(-1, n, 4), self.actions.reshape(-1, self.actions.shape[-1]),
                         nxt.reshape(-1, n, 4)).reshape(nxt.shape)
-        every, others = delta[:, :, 0].reshape(-1, 4), delta[:, :, 1:].reshape(-1, 4)
-        ego = delta[:, :, 0][self.contacts < 0.5] if free_ego_only else every
+        others = delta[:, :, 1:].reshape(-1, 4)
+        ego = delta[:, :, 0][self.contacts < 0.5]
         out = {
             "vel_scale": float(vel.std().clamp_min(1e-3)),
             "delta_mean": [ego.mean(0).tolist(), others.mean(0).tolist()],
             "delta_std": [ego.std(0).clamp_min(1e-3).tolist(), others.std(0).clamp_min(1e-3).tolist()],
         }
-        if free_ego_only:
-            # one unit for every ball, the other balls' std, as the position RMSE weighs them
-            # (the ego's std over every step is about 6 times theirs)
-            out["loss_std"] = [out["delta_std"][1], out["delta_std"][1]]
+        out["loss_std"] = [out["delta_std"][1], out["delta_std"][1]]
         return out
 
     def index(self, count: int, horizon: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,16 +1,20 @@
 """Supervised training of the GNN dynamics on ground-truth states.
 
 Loss: a K-step rollout from a window's first state with the recorded actions,
-feeding predictions back in; per step, the squared state error in units of the
-one-step change's std plus the contact BCE, averaged over the K steps.
-Learning rate: cosine decay over the planned steps, a function of the global
-step alone, so a resumed run follows the same schedule.
+feeding predictions back in; per step, the squared state error in the loss's
+units (:meth:`InteractionNetwork.loss_scale`) plus the contact BCE, averaged
+over the K steps. Learning rate: cosine decay over the planned steps to
+``LR_FLOOR`` of the peak, a function of the global step alone, so a resumed run
+follows the same schedule. Batches of step k come from a generator seeded with
+(seed, k), and the metrics rows travel in the checkpoint, so ``--resume``
+reproduces the uninterrupted run's weights and ``metrics.csv``.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import os
 import time
@@ -25,64 +29,105 @@ import torch
 from billiards_env import datasets
 from billiards_env.render import draw
 
-from ..models.gnn import GNNConfig, InteractionNetwork, contact_bce
-from .checkpoint import load_network, load_optimizer, read_meta, save_checkpoint
+from ..models.gnn import MAX_HIDDEN, GNNConfig, InteractionNetwork, contact_bce
+from ..options import (
+    DEVICE_PATTERN,
+    device,
+    learning_rate,
+    nonnegative_float,
+    nonnegative_int,
+    option,
+    positive_float,
+    positive_int,
+)
+from ..storage import atomic_write, save_figure, write_gif
+from .checkpoint import CheckpointError, load_first, load_optimizer, save_checkpoint
 from .data import Windows, augment_symmetry
 from .metrics import evaluate, rollout
 
 CSV_FIELDS = ["epoch", "split", "step", "lr", "loss", "pos_err", "vel_err", "coll_bce", "coll_auc",
               "rmse_1", "rmse_5", "rmse_10", "rmse_20", "cv_rmse_1", "cv_rmse_10", "rmse_10_ego",
               "rmse_10_others", "train_seconds"]
+#: the cosine schedule ends at this fraction of the peak learning rate
+LR_FLOOR = 0.05
+#: gradients are clipped to this global norm
+GRAD_CLIP_NORM = 1.0
+#: the batch generator of step k is seeded with seed * BATCH_SEED_STRIDE + k (a prime, so runs
+#: with nearby seeds share no batch)
+BATCH_SEED_STRIDE = 1_000_003
+#: the evaluation windows are drawn with seed + EVAL_SEED_OFFSET, apart from the training batches
+EVAL_SEED_OFFSET = 1
+
+
+def hidden_width(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_HIDDEN:
+        raise ValueError(f"must be <= {MAX_HIDDEN}, got {value}")
+    return value
 
 
 @dataclass
 class TrainConfig:
-    epochs: int = 20
-    steps_per_epoch: int = 300
-    batch_size: int = 128
-    rollout: int = 4
-    noise: float = 0.0
-    lr: float = 2e-3
-    hidden: int = 128
-    #: wall gaps on the nodes and time to contact on the edges (see GNNConfig)
-    geometry_features: bool = True
-    #: start the ego from its commanded velocity (see GNNConfig)
-    ego_prior: bool = True
-    #: messages only between balls within reach of each other (see GNNConfig)
-    local_messages: bool = True
-    #: free flight with wall bounces as the network's starting point (see GNNConfig)
-    wall_prior: bool = True
-    #: the ego stops at its first contact, gated by the contact head (see GNNConfig)
-    ego_stop: bool = True
-    #: map each training window through a random symmetry of the square box
-    augment: bool = True
-    contact_weight: float = 1.0
-    seed: int = 0
-    eval_windows: int = 2000
-    max_minutes: float | None = None
-    device: str = "cpu"
-    threads: int | None = None
+    epochs: int = option(20, "epochs of --steps-per-epoch optimizer steps", positive_int)
+    steps_per_epoch: int = option(300, "optimizer steps per epoch; each epoch ends with an evaluation and a "
+                                  "checkpoint", positive_int)
+    batch_size: int = option(128, "training windows per step", positive_int)
+    rollout: int = option(4, "steps of the multi-step rollout loss", positive_int)
+    noise: float = option(0.0, "input noise, in units of the loss's std", nonnegative_float)
+    lr: float = option(2e-3, f"peak learning rate (cosine decay to {LR_FLOOR} of it)", learning_rate)
+    hidden: int = option(128, "width of the network's layers", hidden_width)
+    augment: bool = option(True, "map each training window through a random symmetry of the square box")
+    contact_weight: float = option(1.0, "weight of the contact BCE in the loss", nonnegative_float)
+    seed: int = option(0, "seed of the initial weights and of every batch", nonnegative_int)
+    eval_windows: int = option(2000, "test windows of each evaluation (a quarter as many train windows)",
+                               positive_int)
+    max_minutes: float | None = option(None, "stop (with an evaluation and a checkpoint) after this many minutes "
+                                       "of training", positive_float)
+    device: str = option("cpu", "torch device: cpu, cuda, cuda:N or mps", device)
+    threads: int | None = option(None, "torch CPU threads (default: torch's choice)", positive_int)
 
     def validate(self) -> None:
         for name in ("epochs", "steps_per_epoch", "batch_size", "rollout", "hidden", "eval_windows"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if not (self.noise >= 0 and math.isfinite(self.noise)):
-            raise ValueError(f"noise must be >= 0, got {self.noise}")
+        if self.hidden > MAX_HIDDEN:
+            raise ValueError(f"hidden must be <= {MAX_HIDDEN}, got {self.hidden}")
+        if not (0 < self.lr <= 1 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be in (0, 1], got {self.lr}")
+        for name in ("noise", "contact_weight"):
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.max_minutes is not None and not (self.max_minutes > 0 and math.isfinite(self.max_minutes)):
+            raise ValueError(f"max_minutes must be > 0, got {self.max_minutes}")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise ValueError(f"threads must be a positive int, got {self.threads!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        if not isinstance(self.device, str) or not DEVICE_PATTERN.fullmatch(self.device):
+            raise ValueError(f"device must be cpu, cuda, cuda:N or mps, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError("--device cuda asked for, but torch sees no CUDA GPU")
+
+    @property
+    def total_steps(self) -> int:
+        return self.epochs * self.steps_per_epoch
+
+    def over_time(self, seconds: float) -> bool:
+        return self.max_minutes is not None and seconds > 60 * self.max_minutes
+
+
+class TrainingError(ValueError):
+    """Training cannot go on (e.g. the loss is no longer finite)."""
 
 
 def load_split(data_dir: str | os.PathLike, split: str) -> datasets.Dataset:
     return datasets.load(Path(data_dir) / f"{split}.npz", images=False)
 
 
-def learning_rate(cfg: TrainConfig, step: int) -> float:
-    total = cfg.epochs * cfg.steps_per_epoch
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(step / total, 1.0))))
+def learning_rate_at(cfg: TrainConfig, step: int) -> float:
+    return cfg.lr * (LR_FLOOR + (1 - LR_FLOOR) * 0.5 * (1 + math.cos(math.pi * min(step / cfg.total_steps, 1.0))))
 
 
 def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Generator | None = None):
@@ -100,14 +145,10 @@ def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Ge
 
 
 class _Writer:
-    """metrics.csv (rewritten atomically each epoch) and optional TensorBoard."""
+    """metrics.csv (rewritten atomically from all rows each epoch) and optional TensorBoard."""
 
-    def __init__(self, out: Path, keep_until_epoch: int, tensorboard: bool) -> None:
+    def __init__(self, out: Path, tensorboard: bool) -> None:
         self.path = out / "metrics.csv"
-        self.rows: list[dict[str, Any]] = []
-        if self.path.is_file():
-            with open(self.path) as f:
-                self.rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= keep_until_epoch]
         self.tb = None
         if tensorboard:
             try:
@@ -116,14 +157,14 @@ class _Writer:
                 raise ValueError("--tensorboard needs the tensorboard package: pip install 'gnn-agent[tensorboard]'") from None
             self.tb = SummaryWriter(str(out / "tensorboard"))
 
-    def add(self, row: dict[str, Any]) -> None:
-        self.rows.append({k: row.get(k, "") for k in CSV_FIELDS})
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, CSV_FIELDS)
-            writer.writeheader()
-            writer.writerows(self.rows)
-        os.replace(tmp, self.path)
+    def write(self, rows: list[dict[str, Any]]) -> None:
+        buf = io.StringIO(newline="")
+        writer = csv.DictWriter(buf, CSV_FIELDS, restval="", extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(self.path, buf.getvalue())
+
+    def log(self, row: dict[str, Any]) -> None:
         if self.tb is not None:
             for key, value in row.items():
                 if key not in ("epoch", "split", "step") and isinstance(value, float) and math.isfinite(value):
@@ -132,6 +173,117 @@ class _Writer:
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
+
+
+class _Run:
+    """One training run's network, optimizer and state, and the steps of :func:`train`."""
+
+    def __init__(self, out: Path, data_dir, cfg: TrainConfig, train_w: Windows, test_w: Windows, resume: bool,
+                 log: Callable[[str], None]) -> None:
+        self.out, self.data_dir, self.train_w, self.test_w, self.log = out, data_dir, train_w, test_w, log
+        #: evaluated_step: the step of the last finished end-of-epoch evaluation; metrics: its rows so far
+        self.state: dict[str, Any] = {"global_step": 0, "best_test_loss": math.inf, "train_seconds": 0.0,
+                                      "evaluated_step": 0, "metrics": []}
+        self.cfg, self.net = self._resume(cfg) if resume else (None, None)
+        if self.net is None:
+            if resume:
+                log(f"no checkpoint in {out}; starting a new run")
+            self.cfg, self.net = cfg, self._new_network(cfg)
+        self.device = torch.device(self.cfg.device)
+        self.net.to(self.device)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=self.cfg.lr)
+        if self.state["global_step"] > 0:
+            load_optimizer(self.source, self.optimizer)
+        self.gen = torch.Generator()
+        self.best_pending = False
+
+    def _resume(self, cfg: TrainConfig) -> tuple[TrainConfig | None, InteractionNetwork | None]:
+        candidates = [self.out / f"{name}.json" for name in ("last", "best") if (self.out / f"{name}.json").is_file()]
+        if not candidates:
+            return None, None
+        net, meta, self.source = load_first(candidates)  # falls back to best if last is unusable
+        saved = meta["state"]
+        try:
+            resumed = TrainConfig(**{**saved["train_config"], "max_minutes": cfg.max_minutes, "device": cfg.device})
+            self.state.update({k: saved[k] for k in self.state})
+        except (KeyError, TypeError) as exc:
+            raise CheckpointError(f"{self.source}: no training state to resume from ({exc})") from None
+        self.log(f"resuming {self.out} at step {self.state['global_step']} "
+                 f"(epoch {self.state['global_step'] // resumed.steps_per_epoch})")
+        return resumed, net
+
+    def _new_network(self, cfg: TrainConfig) -> InteractionNetwork:
+        torch.manual_seed(cfg.seed)
+        model_cfg = GNNConfig(env=self.train_w.config.to_dict(), hidden=cfg.hidden,
+                              action_dim=self.train_w.actions.shape[-1])
+        with torch.no_grad():
+            stats = self.train_w.stats(InteractionNetwork(model_cfg).targets)
+        torch.manual_seed(cfg.seed)
+        return InteractionNetwork(dataclasses.replace(model_cfg, **stats))
+
+    # ------------------------------------------------------------------ steps
+    def step(self) -> float:
+        """One optimizer step; -> its loss. Raises TrainingError if the loss is not finite."""
+        cfg, state = self.cfg, self.state
+        self.net.train()
+        self.gen.manual_seed(cfg.seed * BATCH_SEED_STRIDE + state["global_step"])
+        batch = self.train_w.sample(cfg.batch_size, cfg.rollout, self.gen)
+        if cfg.augment:
+            batch = augment_symmetry(batch, self.train_w.config, self.gen)
+        batch = [t.to(self.device) for t in batch]
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate_at(cfg, state["global_step"])
+        loss = rollout_loss(self.net, batch, cfg, self.gen)
+        if not torch.isfinite(loss):
+            raise TrainingError(f"the loss became {loss.item()} at step {state['global_step'] + 1}: training "
+                                f"diverged (try a smaller --lr than {cfg.lr}); the last checkpoint is kept")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), GRAD_CLIP_NORM)
+        self.optimizer.step()
+        state["global_step"] += 1
+        return loss.item()
+
+    def evaluation_due(self) -> bool:
+        step = self.state["global_step"]
+        at_end = step % self.cfg.steps_per_epoch == 0 or self.cfg.over_time(self.state["train_seconds"])
+        return step > self.state["evaluated_step"] and at_end
+
+    def end_epoch(self, writer: _Writer) -> dict[str, Any]:
+        """Evaluate on both splits, log the rows, checkpoint best (if better) and last; -> the test row."""
+        cfg, state = self.cfg, self.state
+        step = state["global_step"]
+        epoch = math.ceil(step / cfg.steps_per_epoch)
+        self.net.cpu()
+        rows = []
+        for split, w, count in (("train", self.train_w, cfg.eval_windows // 4), ("test", self.test_w, cfg.eval_windows)):
+            m = evaluate(self.net, w, count=count, seed=cfg.seed + EVAL_SEED_OFFSET)
+            rows.append({"epoch": epoch, "split": split, "step": step, "lr": learning_rate_at(cfg, step - 1),
+                         "train_seconds": round(state["train_seconds"], 1), **m})
+        self.net.to(self.device)
+        state["metrics"] = [*state["metrics"], *rows]
+        state["evaluated_step"] = step
+        writer.write(state["metrics"])
+        for row in rows:
+            writer.log(row)
+        test = rows[-1]
+        if test["loss"] < state["best_test_loss"]:
+            state["best_test_loss"] = test["loss"]
+            self.best_pending = True
+            self.checkpoint("best")
+            self.best_pending = False
+        self.checkpoint("last")
+        return test
+
+    def checkpoint(self, name: str) -> None:
+        save_checkpoint(self.out, name, self.net, self.optimizer,
+                        {**self.state, "train_config": dataclasses.asdict(self.cfg), "data": str(self.data_dir)})
+
+    def interrupted(self) -> None:
+        """Ctrl-C: save what a resume needs (and a best checkpoint the interruption cut short)."""
+        if self.best_pending:
+            self.checkpoint("best")
+        self.checkpoint("last")
 
 
 def train(
@@ -148,10 +300,11 @@ def train(
 ) -> dict[str, Any]:
     """Train on ``data_dir/{train,test}.npz``; write checkpoints and metrics to ``out_dir``.
 
-    Batches and noise of step k come from a generator seeded with (seed, k), so
-    a run resumed from a checkpoint continues exactly as if never stopped.
-    ``on_step(global_step)`` is called after every optimizer step. Ctrl-C
-    (KeyboardInterrupt) saves the last checkpoint first. Returns the last test
+    A run resumed from a checkpoint continues exactly as if never stopped, the
+    metrics included (an evaluation that an interruption cut short is done
+    first). ``on_step(global_step)`` is called after every optimizer step.
+    Ctrl-C (KeyboardInterrupt) saves the last checkpoint first; a loss that is
+    no longer finite raises :class:`TrainingError`. Returns the last test
     metrics plus ``interrupted`` and ``stopped_early`` flags.
     """
     cfg = cfg or TrainConfig()
@@ -163,110 +316,56 @@ def train(
     train_w, test_w = Windows(load_split(data_dir, "train")), Windows(load_split(data_dir, "test"))
     if train_w.config != test_w.config:
         raise ValueError("train and test splits come from different env configs")
-
-    state: dict[str, Any] = {"global_step": 0, "best_test_loss": math.inf, "train_seconds": 0.0}
-    if resume and (out / "last.json").is_file():
-        net, meta = load_network(out / "last.json")
-        saved = meta["state"]
-        # runs saved before a feature existed were trained without it
-        older = {"augment": False, "geometry_features": False, "ego_prior": False, "local_messages": False,
-                 "wall_prior": False, "ego_stop": False}
-        cfg = TrainConfig(**{**older, **saved["train_config"], "max_minutes": cfg.max_minutes, "device": cfg.device})
-        state.update({k: saved[k] for k in ("global_step", "best_test_loss", "train_seconds")})
-        log(f"resuming {out} at step {state['global_step']} (epoch {state['global_step'] // cfg.steps_per_epoch})")
-    else:
-        if resume:
-            log(f"no checkpoint in {out}; starting a new run")
-        torch.manual_seed(cfg.seed)
-        model_cfg = GNNConfig(env=train_w.config.to_dict(), hidden=cfg.hidden, action_dim=train_w.actions.shape[-1],
-                              geometry_features=cfg.geometry_features, ego_prior=cfg.ego_prior,
-                              local_messages=cfg.local_messages, wall_prior=cfg.wall_prior, ego_stop=cfg.ego_stop)
-        with torch.no_grad():
-            stats = train_w.stats(InteractionNetwork(model_cfg).targets, free_ego_only=cfg.ego_stop)
-        torch.manual_seed(cfg.seed)
-        net = InteractionNetwork(dataclasses.replace(model_cfg, **stats))
-    device = torch.device(cfg.device)
-    net.to(device)
-    optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    if state["global_step"] > 0:
-        load_optimizer(out / "last.json", optimizer)
-    gen = torch.Generator()
-
-    def checkpoint(name: str) -> None:
-        save_checkpoint(out, name, net, optimizer,
-                        {**state, "train_config": dataclasses.asdict(cfg), "data": str(data_dir)})
-
-    writer = _Writer(out, state["global_step"] // cfg.steps_per_epoch, tensorboard)
-    total_steps = cfg.epochs * cfg.steps_per_epoch
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total_steps, initial=state["global_step"], desc="training", unit="step")
-    interrupted = stopped_early = False
-    last_test: dict[str, Any] = {}
+    run = _Run(out, data_dir, cfg, train_w, test_w, resume, log)
+    cfg, state = run.cfg, run.state
+    writer = _Writer(out, tensorboard)
+    writer.write(state["metrics"])  # a resumed run's rows are those of its checkpoint
+    bar = _progress_bar(cfg.total_steps, state["global_step"]) if progress else None
+    interrupted = stopped_early = stepped = False
     t_start = time.perf_counter() - state["train_seconds"]
-    done_already = cfg.max_minutes is not None and state["train_seconds"] > 60 * cfg.max_minutes
     try:
-        while state["global_step"] < total_steps and not done_already:
-            net.train()
-            gen.manual_seed(cfg.seed * 1_000_003 + state["global_step"])
-            batch = train_w.sample(cfg.batch_size, cfg.rollout, gen)
-            if cfg.augment:
-                batch = augment_symmetry(batch, train_w.config, gen)
-            batch = [t.to(device) for t in batch]
-            lr = learning_rate(cfg, state["global_step"])
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            loss = rollout_loss(net, batch, cfg, gen)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            optimizer.step()
-            state["global_step"] += 1
+        while True:
+            if run.evaluation_due():
+                m = run.end_epoch(writer)
+                if bar is None:
+                    log(f"epoch {m['epoch']}: test loss {m['loss']:.4f}, 1-step {m['rmse_1']:.4f}, "
+                        f"10-step {m.get('rmse_10', float('nan')):.3f}, AUC {m['coll_auc']:.4f}")
+            if cfg.over_time(state["train_seconds"]):
+                stopped_early = stepped  # (a resumed run that was over time already only evaluates)
+                if stopped_early:
+                    log(f"stopping: the {cfg.max_minutes} minute limit is reached")
+                break
+            if state["global_step"] >= cfg.total_steps:
+                break
+            loss, stepped = run.step(), True
             state["train_seconds"] = time.perf_counter() - t_start
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{loss.item():.4f}")
+                bar.set_postfix(loss=f"{loss:.4f}")
             if on_step is not None:
                 on_step(state["global_step"])
-            over_time = cfg.max_minutes is not None and state["train_seconds"] > 60 * cfg.max_minutes
-            if state["global_step"] % cfg.steps_per_epoch == 0 or over_time:
-                epoch = math.ceil(state["global_step"] / cfg.steps_per_epoch)
-                net.cpu()
-                for split, w, count in (("train", train_w, cfg.eval_windows // 4), ("test", test_w, cfg.eval_windows)):
-                    m = evaluate(net, w, count=count, seed=cfg.seed + 1)
-                    row = {"epoch": epoch, "split": split, "step": state["global_step"], "lr": lr,
-                           "train_seconds": round(state["train_seconds"], 1), **m}
-                    writer.add(row)
-                last_test = row
-                net.to(device)
-                if bar is None:
-                    log(f"epoch {epoch}: test loss {m['loss']:.4f}, 1-step {m['rmse_1']:.4f}, "
-                        f"10-step {m.get('rmse_10', float('nan')):.3f}, AUC {m['coll_auc']:.4f}")
-                if m["loss"] < state["best_test_loss"]:
-                    state["best_test_loss"] = m["loss"]
-                    checkpoint("best")
-                checkpoint("last")
-                if over_time:
-                    stopped_early = True
-                    log(f"stopping: the {cfg.max_minutes} minute limit is reached")
-                    break
     except KeyboardInterrupt:
         interrupted = True
-        checkpoint("last")
+        run.interrupted()
         log(f"interrupted at step {state['global_step']}: checkpoint saved, continue with --resume")
     finally:
         if bar is not None:
             bar.close()
         writer.close()
-    net.cpu().eval()
+    net = run.net.cpu().eval()
     if not interrupted:
         plot_curves(out / "metrics.csv", out / "curves.png")
         for i in range(min(gifs, test_w.n_sequences)):
             write_rollout_gif(net, test_w, i, out / f"rollout_{i}.gif")
-    return {**last_test, "interrupted": interrupted, "stopped_early": stopped_early,
+    tests = [r for r in state["metrics"] if r["split"] == "test"]
+    return {**(tests[-1] if tests else {}), "interrupted": interrupted, "stopped_early": stopped_early,
             "global_step": state["global_step"], "train_seconds": state["train_seconds"]}
+
+
+def _progress_bar(total: int, initial: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc="training", unit="step")
 
 
 def plot_curves(csv_path: Path, png_path: Path) -> None:
@@ -295,17 +394,12 @@ def plot_curves(csv_path: Path, png_path: Path) -> None:
         ax.legend()
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = png_path.with_name(f".{png_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, png_path)
+    save_figure(fig, png_path)
 
 
 def write_rollout_gif(net: InteractionNetwork, windows: Windows, index: int, path: Path, steps: int = 50,
                       size: int = 96) -> None:
     """Real (left) against predicted (right) rollout of one test sequence."""
-    import imageio.v3 as iio
-
     steps = min(steps, windows.length)
     s0 = windows.seq[index : index + 1, 0]
     pred, _ = rollout(net, s0, windows.actions[index : index + 1, :steps])
@@ -313,12 +407,4 @@ def write_rollout_gif(net: InteractionNetwork, windows: Windows, index: int, pat
     real = draw(windows.seq[index, : steps + 1, :, :2].numpy(), cfg.radius, cfg.size, size)
     fake = draw(torch.cat([s0, pred[0]]).numpy()[:, :, :2], cfg.radius, cfg.size, size)
     sep = np.full((steps + 1, size, 2, 3), 128, np.uint8)
-    frames = np.concatenate([real, sep, fake], axis=2)
-    tmp = path.with_name(f".{path.name}.tmp.gif")
-    iio.imwrite(tmp, frames, extension=".gif", duration=100, loop=0)
-    os.replace(tmp, path)
-
-
-def resume_config(out_dir: str | os.PathLike) -> dict[str, Any]:
-    """The training config saved in a run directory's last checkpoint."""
-    return read_meta(Path(out_dir) / "last.json")[1]["state"]["train_config"]
+    write_gif(path, np.concatenate([real, sep, fake], axis=2), fps=10)
