@@ -131,7 +131,10 @@ def _episode_options(parser: argparse.ArgumentParser, out: str) -> None:
     parser.add_argument("--preset", default="avoid-continuous", choices=sorted(PRESETS), help="env preset")
     parser.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES),
                         help="script of the other balls")
-    parser.add_argument("--episodes", type=positive_int, default=100, help="episodes e = 0.. with reset(seed=seed+e)")
+    from .evaluation import EPISODES
+
+    parser.add_argument("--episodes", type=positive_int, default=EPISODES,
+                        help=f"episodes e = 0.. with reset(seed=seed+e) (default: {EPISODES})")
     parser.add_argument("--batch", type=positive_int, default=10, help="environments planned side by side (K)")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the episodes and the planners")
     parser.add_argument("--out", default=out, help=f"report directory (default: {out})")

@@ -29,6 +29,8 @@ from .storage import atomic_write, save_figure, write_gif
 #: evaluation environments are seeded with seed + EVAL_SEED_OFFSET (compare's episodes, PPO's
 #: evaluation env), apart from every training seed
 EVAL_SEED_OFFSET = 10_000
+#: evaluation episodes per method unless said (the headline figures' number)
+EPISODES = 100
 #: the policies ``evaluate`` knows by name
 POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo")
 #: the planners of the MPC policies, with the config each takes
@@ -186,7 +188,7 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
     return MPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
 
 
-def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[int] = (10,), *, episodes: int = 100,
+def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[int] = (10,), *, episodes: int = EPISODES,
                       seed: int = 0, batch: int = 10, ball_policy: str = "passive", gifs: bool = True,
                       progress: bool = False, log: Callable[[str], None] | None = None,
                       **policy_options: Any) -> list[EvalResult]:

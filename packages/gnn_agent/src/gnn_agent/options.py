@@ -59,20 +59,19 @@ def _number(text: str) -> float:
     return value
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    value = _number(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
+def _finite_from(low: float, strict: bool, doc: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        value = _number(text)
+        if value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}, got {value}")
+        return value
+
+    parse.__doc__ = doc
+    return parse
 
 
-def nonnegative_float(text: str) -> float:
-    """A finite number >= 0."""
-    value = _number(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+positive_float = _finite_from(0.0, True, "A finite number > 0.")
+nonnegative_float = _finite_from(0.0, False, "A finite number >= 0.")
 
 
 #: a learning rate above this diverges at once with Adam
