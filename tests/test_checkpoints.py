@@ -91,6 +91,7 @@ def test_an_interrupted_save_leaves_the_previous_checkpoint(tmp_path, monkeypatc
     for name, tensor in old.state_dict().items():
         assert np.array_equal(loaded.state_dict()[name].numpy(), tensor.numpy()), name
     assert len(list(tmp_path.glob("last-*.safetensors"))) == 2  # the new weights were written, not yet named
+    (tmp_path / ".last-0123456789abcdef.safetensors.999999999.tmp.safetensors").write_bytes(b"x")  # a kill -9's
     save_checkpoint(tmp_path, "last", new)  # a finished save names the new weights and removes the old
     (weights,) = tmp_path.glob("last-*.safetensors")
     assert weights.name == meta_of(tmp_path / "last.json")["files"]["weights"]

@@ -53,10 +53,13 @@ def write_blob(directory: Path, stem: str, suffix: str, data: bytes) -> tuple[st
 
 
 def remove_stale_blobs(directory: Path, stem: str, keep: set[str]) -> None:
-    """Remove the ``STEM-HASH.*`` files of ``directory`` that are not in ``keep``."""
-    pattern = re.compile(re.escape(stem) + rf"-[0-9a-f]{{{_HASH_LEN}}}\..+")
+    """Remove the ``STEM-HASH.*`` files of ``directory`` that are not in ``keep``, and the
+    temporary files of such blobs that a killed process left."""
+    blob = re.escape(stem) + rf"-[0-9a-f]{{{_HASH_LEN}}}\..+"
+    pattern, leftover = re.compile(blob), re.compile(rf"\.{blob}\.(\d+)\.tmp.*")
     for path in directory.iterdir():
-        if pattern.fullmatch(path.name) and path.name not in keep:
+        tmp = leftover.fullmatch(path.name)
+        if (pattern.fullmatch(path.name) and path.name not in keep) or (tmp and int(tmp.group(1)) != os.getpid()):
             path.unlink(missing_ok=True)
 
 
