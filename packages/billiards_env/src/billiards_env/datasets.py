@@ -499,3 +499,12 @@ def import_stove(path: str | os.PathLike, split: str = "train") -> Dataset:
 def _jsonable(value: Any) -> Any:
     arr = np.asarray(value)
     return arr.item() if arr.size == 1 else arr.tolist()
+
+
+# ----------------------------------------------------------------------------- Minari
+def export_minari(dataset: Dataset, dataset_id: str, **kwargs: Any):
+    """Write ``dataset`` as a local Minari dataset (optional extra ``billiards-env[minari]``);
+    see :func:`billiards_env.minari_export.export_minari` for the layout and arguments."""
+    from .minari_export import export_minari as _export  # lazy: billiards_env works without minari
+
+    return _export(dataset, dataset_id, **kwargs)
