@@ -10,6 +10,7 @@ from pathlib import Path
 from billiards_env.cli import _positive_int
 
 from . import PRETRAINED, __version__
+from .extras import MissingExtraError, require
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -123,6 +124,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     unknown = [m for m in methods if m not in POLICIES]
     if unknown:
         raise ValueError(f"unknown policy {unknown}; choose from {list(POLICIES)}")
+    if "ppo" in methods:
+        require("ppo")
     horizons = [int(h) for h in args.horizons.split(",")]
     if any(h < 1 for h in horizons):
         raise ValueError("horizons must be positive")
@@ -152,6 +155,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_ppo_train(args: argparse.Namespace) -> int:
     from .baselines.ppo import train_ppo
 
+    require("ppo")
     path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
                      ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                      tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume)
@@ -293,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, OSError) as exc:  # DatasetError and CheckpointError are ValueErrors
+    except (ValueError, OSError, MissingExtraError) as exc:  # DatasetError and CheckpointError are ValueErrors
         print(f"gnn-agent: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -67,9 +67,11 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     from . import SimulatorModel, load_model
     from .baselines.ppo import PPOPolicy, train_ppo
     from .evaluation import run_episodes
+    from .extras import require
     from .policies import MPCPolicy, RandomPolicy
     from .training import TrainConfig, train
 
+    require("ppo")  # before minutes of GNN rows, not at the first PPO row
     plan = QUICK if quick else FULL
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
