@@ -13,6 +13,7 @@ from billiards_env import PRESETS, get_config
 from billiards_env.policies import BALL_POLICIES
 
 from . import PRETRAINED, __version__
+from .extras import MissingExtraError, require
 from .options import add_options, from_args, nonnegative_int, positive_int
 
 #: presets with a controlled ego: the ones planners and PPO act in
@@ -80,8 +81,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import PLANNERS, evaluate_policies, write_report
 
+    methods = [m.strip() for m in args.policy.split(",")]
+    if "ppo" in methods:
+        require("ppo")
     results = evaluate_policies(
-        [m.strip() for m in args.policy.split(",")], args.preset, args.horizons, episodes=args.episodes, seed=args.seed, batch=args.batch,
+        methods, args.preset, args.horizons, episodes=args.episodes, seed=args.seed, batch=args.batch,
         ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
         log=None if args.quiet else print, planner=args.planner, planner_config=from_args(PLANNERS[args.planner], args),
         model=args.model, ppo_model=args.ppo_model)
@@ -93,6 +97,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_ppo_train(args: argparse.Namespace) -> int:
     from .baselines.ppo import train_ppo
 
+    require("ppo")
     path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
                      ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                      tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume)
@@ -239,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, OSError) as exc:  # DatasetError, CheckpointError and TrainingError are ValueErrors
+    except (ValueError, OSError, MissingExtraError) as exc:  # DatasetError, CheckpointError, TrainingError: ValueErrors
         print(f"gnn-agent: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

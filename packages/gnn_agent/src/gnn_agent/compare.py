@@ -177,6 +177,9 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     """Run the comparison into ``out`` (``plan``: QUICK or FULL by ``quick``); rerunning after an
     interruption keeps the finished rows (``rows.json``) and continues the GNN training it was in
     (``train --resume``)."""
+    from .extras import require
+
+    require("ppo")  # before minutes of GNN rows, not at the first PPO row
     plan = plan or (QUICK if quick else FULL)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
