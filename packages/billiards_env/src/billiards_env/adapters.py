@@ -70,12 +70,13 @@ def check_render(render_mode: str | None, render_size: int, modes: list[str]) ->
 
 
 def reset_world(world: World, rng: np.random.Generator, options: dict | None) -> None:
-    """Start an episode: from ``options["state"]`` if given, else STOVE's distribution.
-
-    Other option keys are ignored, as Gymnasium and PettingZoo envs do."""
+    """Start an episode: from ``options["state"]`` if given (checked by
+    :meth:`World.check_start_state`: inside the box, no overlap, speeds <= max_speed),
+    else STOVE's distribution. Other option keys are ignored, as Gymnasium and
+    PettingZoo envs do."""
     options = options or {}
     if "state" in options:
-        world.set_state(options["state"])
+        world.set_state(world.check_start_state(options["state"]))
     else:
         world.set_state(world.sample_initial_state(rng))
 

@@ -40,13 +40,14 @@ stepped with the recorded actions reproduces the recording bit for bit.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
 import numpy as np
 import pymunk
 
-from .config import BilliardsConfig
+from .config import BilliardsConfig, draw_placements
 
 _A = 1.0 / math.sqrt(2.0)
 #: Unit directions of STOVE's nine discrete actions (index = action).
@@ -114,7 +115,8 @@ def check_vector_action(action: object, bound: float, who: str) -> np.ndarray:
 class World:
     """A pymunk world of ``config.n_balls`` balls; cheap to set to any state."""
 
-    EGO_TYPE = 1
+    #: Ball i's pymunk collision type is BALL_COLLISION_TYPE + i (the ego is ball 0).
+    BALL_COLLISION_TYPE = 1
 
     def __init__(self, config: BilliardsConfig) -> None:
         self.config = config
@@ -146,12 +148,16 @@ class World:
             shape = pymunk.Circle(body, self.radius)
             shape.elasticity = 1.0
             shape.friction = 0.0
-            shape.collision_type = self.EGO_TYPE + i
+            shape.collision_type = self.BALL_COLLISION_TYPE + i
             self.bodies.append(body)
             self.shapes.append(shape)
-        for j in range(1, self.n):
-            space.on_collision(self.EGO_TYPE, self.EGO_TYPE + j, pre_solve=self._contact_handler(j))
         self._ego = self.bodies[0]
+        self._contact2 = (2 * self.radius) ** 2
+        self._stove_rule = config.contact_rule == "stove"
+        # bound methods (not closures) so that a World pickles
+        handler = self._ego_contact if config.controlled else self._count_contact
+        for j in range(1, self.n):
+            space.on_collision(self.BALL_COLLISION_TYPE, self.BALL_COLLISION_TYPE + j, pre_solve=functools.partial(handler, j))
         self._state = np.zeros((self.n, 4))
         # A valid placeholder until the first reset.
         self.set_state(self.sample_initial_state(np.random.default_rng(0)))
@@ -171,60 +177,47 @@ class World:
             wall.friction = 0.0
         return walls
 
-    def _contact_handler(self, j: int):
-        touched = self._touched
-        if not self.config.controlled:
+    def _count_contact(self, j: int, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._touched.add(j)
 
-            def count_contact(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-                touched.add(j)
-
-            return count_contact
-
-        ego, ball, dt = self.bodies[0], self.bodies[j], self.dt
-        contact2 = (2 * self.radius) ** 2
-
-        def pre_solve(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-            # STOVE's ego rule, done by hand (pymunk's own response is switched off):
-            # the ego touches ball j when their positions one substep ahead overlap;
-            # then the ball's velocity component along the line of centres is
-            # negated, as off a static wall, and the ego stops for the rest of the step.
-            arbiter.process_collision = False
-            (ex, ey), (evx, evy) = ego.position, ego.velocity
-            (bx, by), (bvx, bvy) = ball.position, ball.velocity
-            wx, wy = bx - ex, by - ey
-            px, py = wx + (bvx - evx) * dt, wy + (bvy - evy) * dt
-            if px * px + py * py >= contact2:
-                return
-            touched.add(j)
-            norm = math.hypot(wx, wy)
-            if norm > 0.0:
-                wx, wy = wx / norm, wy / norm
-                vn = bvx * wx + bvy * wy
+    def _ego_contact(self, j: int, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        # The ego's contact rule, done by hand (pymunk's own response is switched off):
+        # the ego touches ball j when their positions one substep ahead overlap; the
+        # ego then stops for the rest of the step, and the ball's velocity component
+        # along the line of centres is negated, as off a static wall: always under
+        # "stove" (STOVE's rule), only while the ball approaches the ego under "elastic".
+        arbiter.process_collision = False
+        ego, ball, dt = self._ego, self.bodies[j], self.dt
+        (ex, ey), (evx, evy) = ego.position, ego.velocity
+        (bx, by), (bvx, bvy) = ball.position, ball.velocity
+        wx, wy = bx - ex, by - ey
+        px, py = wx + (bvx - evx) * dt, wy + (bvy - evy) * dt
+        if px * px + py * py >= self._contact2:
+            return
+        self._touched.add(j)
+        norm = math.hypot(wx, wy)
+        if norm > 0.0:
+            wx, wy = wx / norm, wy / norm
+            vn = bvx * wx + bvy * wy
+            if self._stove_rule or vn < 0.0:
                 ball.velocity = (bvx - 2.0 * vn * wx, bvy - 2.0 * vn * wy)
-            ego.velocity = (0.0, 0.0)
-
-        return pre_solve
+        ego.velocity = (0.0, 0.0)
 
     # ------------------------------------------------------------------ state
-    def sample_initial_state(self, rng: np.random.Generator, max_tries: int = 10_000) -> np.ndarray:
-        """STOVE's start distribution: centres uniform in the middle half of the box
-        without overlap; velocities normal, rescaled so that the norm of all
-        velocities together is ``init_speed_norm``."""
-        lo, hi = self.size / 4, 3 * self.size / 4
-        min_d2 = (2 * self.radius) ** 2
-        pos = np.empty((self.n, 2))
-        for _ in range(max_tries):
-            placed = 0
-            for _attempt in range(100 * self.n):
-                p = rng.uniform(lo, hi, size=2)
-                if placed == 0 or (((pos[:placed] - p) ** 2).sum(axis=1) > min_d2).all():
-                    pos[placed] = p
-                    placed += 1
-                    if placed == self.n:
-                        break
-            if placed == self.n:
+    def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """STOVE's start distribution: every centre uniform in the middle half of the
+        box, the whole configuration drawn again until no pair overlaps (STOVE's
+        ``init_x``); velocities normal, rescaled so that the norm of all velocities
+        together is ``init_speed_norm``. Configurations are drawn in batches and the
+        first free one is kept, which is the same distribution as one at a time."""
+        batch = 64 if self.n <= 3 else 4096
+        for _ in range(1024):
+            pos = draw_placements(rng, self.n, self.radius, self.size, batch)
+            free = np.flatnonzero(np.isfinite(pos[:, 0, 0]))
+            if free.size:
+                pos = pos[free[0]]
                 break
-        else:  # pragma: no cover - ruled out by config validation
+        else:  # pragma: no cover - config validation guarantees a free share of >= 5e-5
             raise RuntimeError("could not place balls without overlap")
         vel = rng.normal(size=(self.n, 2))
         norm = np.linalg.norm(vel)
@@ -236,6 +229,9 @@ class World:
         return self._state.copy()
 
     def check_state(self, state: object) -> np.ndarray:
+        """A state the world can be set to: shape (n, 4), finite, centres in the box,
+        speeds <= ``max_speed``. States the world reaches by stepping always pass;
+        returns it as float64."""
         arr = np.asarray(state)
         if arr.dtype.kind not in "iuf":
             raise InvalidStateError(f"state must be real numbers, got dtype {arr.dtype}")
@@ -246,6 +242,35 @@ class World:
             raise InvalidStateError("state must be finite (it holds NaN or inf)")
         if (arr[:, :2] < 0).any() or (arr[:, :2] > self.size).any():
             raise InvalidStateError(f"ball centres must lie inside the box [0, {self.size}]^2")
+        speed = np.hypot(arr[:, 2], arr[:, 3])
+        limit = self.config.max_speed
+        if (speed > limit * (1 + 1e-6)).any():  # float32 observations of a capped speed may round up
+            i = int(speed.argmax())
+            raise InvalidStateError(f"ball {i} has speed {speed[i]:g}; speeds must be <= max_speed = {limit:g}")
+        return arr
+
+    def check_start_state(self, state: object) -> np.ndarray:
+        """A state an episode may start from: as :meth:`check_state`, and every ball
+        wholly inside the box (centres in [radius, size - radius]) with no two balls
+        overlapping (centres at least 2 radius apart)."""
+        arr = self.check_state(state)
+        r, s = self.radius, self.size
+        outside = (arr[:, :2] < r) | (arr[:, :2] > s - r)
+        if outside.any():
+            i = int(np.flatnonzero(outside.any(axis=1))[0])
+            raise InvalidStateError(
+                f"ball {i} at {arr[i, :2].tolist()} reaches into the wall: centres must lie in "
+                f"[{r:g}, {s - r:g}] (radius {r:g}, box size {s:g})"
+            )
+        if self.n > 1:
+            d = np.linalg.norm(arr[:, None, :2] - arr[None, :, :2], axis=-1)
+            d[np.diag_indices(self.n)] = np.inf
+            if d.min() < 2 * r * (1 - 1e-9):
+                i, j = np.unravel_index(int(d.argmin()), d.shape)
+                raise InvalidStateError(
+                    f"balls {i} and {j} overlap (centres {d[i, j]:.6g} apart): centres must be at least "
+                    f"2 * radius = {2 * r:g} apart"
+                )
         return arr
 
     def set_state(self, state: object) -> None:
