@@ -11,7 +11,7 @@ from importlib.metadata import PackageNotFoundError, version
 import gymnasium
 import pettingzoo
 
-from .config import PRESETS, BilliardsConfig, InvalidConfigError, get_config
+from .config import PRESETS, BilliardsConfig, InvalidConfigError, UnknownConfigFieldError, get_config
 from .gym_env import BilliardsEnv
 from .parallel_env import BilliardsParallelEnv
 from .physics import DISCRETE_DIRECTIONS, InvalidActionError, InvalidStateError, World
@@ -21,7 +21,7 @@ try:
 except PackageNotFoundError:  # running from a source tree
     __version__ = "0.0.0+unknown"
 
-#: Gymnasium id -> preset.
+#: Gymnasium id -> preset: the paper's environments (STOVE's contact rule).
 GYM_IDS: dict[str, str] = {
     "Billiards-Avoid-v0": "avoid-continuous",
     "Billiards-AvoidDiscrete-v0": "avoid-discrete",
@@ -30,22 +30,31 @@ GYM_IDS: dict[str, str] = {
     "Billiards-Gravity-v0": "gravity",
     "Billiards-MultiBilliards-v0": "multi-billiards",
 }
+#: Gymnasium id -> preset: the controlled presets with ``contact_rule="elastic"``
+#: (no ball stays inside the ego; see the envs' Version History).
+GYM_IDS_V1: dict[str, str] = {
+    "Billiards-Avoid-v1": "avoid-continuous",
+    "Billiards-AvoidDiscrete-v1": "avoid-discrete",
+    "Billiards-AvoidCrowded-v1": "avoid-crowded",
+}
 MAX_EPISODE_STEPS = 100
 
 
 def _register() -> None:
-    for env_id, preset in GYM_IDS.items():
+    ids = [(i, p, "stove") for i, p in GYM_IDS.items()] + [(i, p, "elastic") for i, p in GYM_IDS_V1.items()]
+    for env_id, preset, rule in ids:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
                 entry_point="billiards_env.gym_env:BilliardsEnv",
-                kwargs={"preset": preset},
+                kwargs={"preset": preset, "contact_rule": rule},
                 max_episode_steps=MAX_EPISODE_STEPS,
             )
-    for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
-        pettingzoo.register(
-            kind, "billiards/billiards_v0", entry_point=f"billiards_env.billiards_v0:{entry}", max_cycles=100
-        )
+    for version in ("billiards_v0", "billiards_v1"):
+        for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
+            pettingzoo.register(
+                kind, f"billiards/{version}", entry_point=f"billiards_env.{version}:{entry}", max_cycles=100
+            )
 
 
 _register()
@@ -53,6 +62,7 @@ _register()
 __all__ = [
     "DISCRETE_DIRECTIONS",
     "GYM_IDS",
+    "GYM_IDS_V1",
     "PRESETS",
     "BilliardsConfig",
     "BilliardsEnv",
@@ -60,6 +70,7 @@ __all__ = [
     "InvalidActionError",
     "InvalidConfigError",
     "InvalidStateError",
+    "UnknownConfigFieldError",
     "World",
     "__version__",
     "get_config",

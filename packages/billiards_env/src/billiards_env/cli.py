@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import PRESETS, InvalidConfigError, get_config
+from .config import CONTACT_RULES, PRESETS, BilliardsConfig, InvalidConfigError, get_config
 from .gym_env import BilliardsEnv
 from .policies import BALL_POLICIES, EGO_POLICIES, make_ego_policy
 
@@ -114,8 +114,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_generate(args: argparse.Namespace) -> int:
     from . import datasets
 
-    cfg = get_config(args.preset)
+    cfg = get_config(args.preset, contact_rule=args.contact_rule)
     policy = args.policy or DEFAULT_DATA_POLICY[cfg.action_mode]
+    if args.train == 0 and args.test == 0:
+        raise ValueError("--train and --test are both 0: nothing to generate")
+    cpus = os.cpu_count() or 1
+    if args.workers > cpus:
+        print(f"billiards-env: --workers {args.workers} capped to {cpus} (the CPU count)", file=sys.stderr)
+        args.workers = cpus
     out = Path(args.out)
     rows = []
     t0 = time.perf_counter()
@@ -125,6 +131,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         ds = datasets.generate(
             args.preset, policy, count, args.length, seed=args.seed, split=split, images=not args.no_images,
             image_size=args.image_size, ball_policy=args.ball_policy, workers=args.workers, progress=not args.quiet,
+            contact_rule=args.contact_rule,
         )
         path = datasets.save(ds, out / f"{split}.npz")
         rows.append((split, ds.table1_row(), path))
@@ -200,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--policy", choices=sorted(EGO_POLICIES),
                      help="ego policy (default: monte-carlo for discrete, random for continuous presets)")
     gen.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
+    gen.add_argument("--contact-rule", default=BilliardsConfig.contact_rule, choices=CONTACT_RULES,
+                     help="ego contact rule: stove (the paper's, v0 envs) or elastic (v1 envs) (default %(default)s)")
     gen.add_argument("--train", type=_nonnegative_int, default=1000, help="train sequences (default 1000)")
     gen.add_argument("--test", type=_nonnegative_int, default=300, help="test sequences (default 300)")
     gen.add_argument("--length", type=_positive_int, default=100, help="steps per sequence (default 100)")
@@ -224,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--size", type=_positive_int, default=128, help="frame side in pixels")
-    rec.add_argument("--fps", type=float, default=10)
+    rec.add_argument("--fps", type=_fps, default=10, help="frames per second, in (0, 100] (default 10)")
     rec.add_argument("--out", required=True, help="output .gif or .mp4")
     rec.set_defaults(func=cmd_record)
     return parser
@@ -234,6 +243,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _fps(text: str) -> float:
+    value = float(text)
+    if not 0 < value <= 100:  # GIF frame durations are whole hundredths of a second
+        raise argparse.ArgumentTypeError(f"must be in (0, 100], got {text}")
     return value
 
 

@@ -385,8 +385,37 @@ def _validate(arrays: dict[str, np.ndarray], metadata: dict[str, Any], where: st
             fail(f"{key} must have shape {shape}, got {arr.shape}")
         if arr.dtype.kind != kind or (key == "images" and arr.dtype != np.uint8):
             fail(f"{key} has dtype {arr.dtype}, expected {'uint8' if key == 'images' else kind + ' kind'}")
-    if not np.isfinite(states).all():
-        fail("states contain NaN or inf")
+    for key in ("states", "initial_states", "actions", "rewards"):
+        if key in arrays and not np.isfinite(arrays[key]).all():
+            fail(f"{key} contain NaN or inf")
+    for key in ("states", "initial_states"):
+        if key in arrays:
+            _check_states(arrays[key], cfg, key, fail)
+    _check_actions(arrays["actions"], cfg, fail)
+    rewards = arrays["rewards"]
+    if not np.isin(rewards, (-1.0, 0.0)).all():
+        fail("rewards must be -1 (a step with an ego contact) or 0")
+
+
+def _check_states(states: np.ndarray, cfg: BilliardsConfig, key: str, fail) -> None:
+    """Every centre in the box and every speed within max_speed, as the world keeps them."""
+    pos, vel = states[..., :2], states[..., 2:]
+    if (pos < 0).any() or (pos > cfg.size).any():
+        fail(f"{key}: ball centres must lie in the box [0, {cfg.size}]^2 (found {pos.min():g} .. {pos.max():g})")
+    speed = np.sqrt((vel**2).sum(axis=-1))
+    if (speed > cfg.max_speed * (1 + 1e-6)).any():
+        fail(f"{key}: speeds must be <= max_speed = {cfg.max_speed} (found {speed.max():g})")
+
+
+def _check_actions(actions: np.ndarray, cfg: BilliardsConfig, fail) -> None:
+    """Inside the ego's action space: one-hot rows if discrete, else inside the action box."""
+    if cfg.action_mode == "discrete":
+        if not (np.isin(actions, (0.0, 1.0)).all() and (actions.sum(axis=-1) == 1).all()):
+            fail(f"discrete actions must be one-hot rows of {N_DISCRETE_ACTIONS}")
+        return
+    bound = cfg.ego_action_bound if cfg.action_mode == "continuous" else 1.0
+    if (np.abs(actions) > bound).any():
+        fail(f"actions must lie in [-{bound}, {bound}] (found {np.abs(actions).max():g})")
 
 
 # ----------------------------------------------------------------------------- STOVE layout
@@ -443,7 +472,18 @@ def from_stove(data: dict[str, Any], split: str = "train") -> Dataset:
     missing = [k for k in ("X", "y", "action", "reward") if k not in data]
     if missing:
         raise DatasetError(f"not STOVE's layout: missing {missing}")
+    try:
+        return _from_stove(data, split)
+    except DatasetError:
+        raise
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError) as exc:
+        raise DatasetError(f"not STOVE's layout: {type(exc).__name__}: {exc}") from None
+
+
+def _from_stove(data: dict[str, Any], split: str) -> Dataset:
     states = np.asarray(data["y"], dtype=np.float64)
+    if states.ndim != 4:
+        raise DatasetError(f"not STOVE's layout: y must have shape (N, T, n, 4), got {states.shape}")
     actions = np.roll(np.asarray(data["action"], dtype=np.float32), 1, axis=1)
     discrete = actions.shape[-1] == N_DISCRETE_ACTIONS
     cfg = BilliardsConfig(

@@ -49,14 +49,35 @@ class BilliardsEnv(gym.Env):
 
     ## Starting state
 
-    STOVE's distribution (centres uniform in the middle half of the box, no
-    overlap, total velocity norm 0.5); ``reset(options={"state": s})`` starts
-    from a given (n, 4) state.
+    STOVE's distribution (centres uniform in the middle half of the box, the
+    whole configuration redrawn until no pair overlaps, total velocity norm
+    0.5); ``reset(options={"state": s})`` starts from a given (n, 4) state, which
+    must have every ball inside the box, no overlap and speeds <= ``max_speed``
+    (else ``InvalidStateError``, the world unchanged).
 
     ## Episode end
 
     Never terminates. The registered ids truncate after 100 steps
-    (``max_episode_steps=100``, Gymnasium's ``TimeLimit``).
+    (``max_episode_steps=100``, Gymnasium's ``TimeLimit``). ``step()`` before
+    ``reset()`` raises ``RuntimeError`` on the class itself, and Gymnasium's
+    ``ResetNeeded`` through ``gym.make`` (its ``OrderEnforcing`` wrapper).
+
+    ## Version History
+
+    * v1 (``Billiards-Avoid-v1, Billiards-AvoidDiscrete-v1, Billiards-AvoidCrowded-v1``): ``contact_rule="elastic"``. Under STOVE's rule a ball's
+      normal velocity is negated at every touch, also while it already moves away,
+      and the ego moves one substep before its contacts are tested, so a ball can
+      sink into the ego and flip back and forth inside it: measured with uniform
+      random actions, 4.5% of continuous 100-step episodes overlap by more than 0.1
+      and single contacts last up to thousands of steps in long episodes. The
+      elastic rule reflects a ball only while it approaches the ego and tests
+      contacts before the ego moves, so no ball overlaps the ego by more than one
+      substep of travel and nothing locks (docs/contact-rules.md has the figures).
+    * v0 (``Billiards-*-v0``): the paper's environment, STOVE's contact rule, kept bit for
+      bit for reproducing the paper and STOVE. Since billiards-env 0.2 a reset
+      state that overlaps, reaches into a wall or exceeds ``max_speed`` is refused
+      (``InvalidStateError``), and starts are drawn as STOVE draws them (the whole
+      configuration again until no pair overlaps).
 
     ## Arguments
 
@@ -68,7 +89,10 @@ class BilliardsEnv(gym.Env):
     | ``image_size`` | 32 | side of pixel observations |
     | ``render_mode`` | None | ``"human"`` or ``"rgb_array"`` |
     | ``render_size`` | 256 | side of rendered frames |
-    | ``**overrides`` | | any ``BilliardsConfig`` field |
+    | ``**overrides`` | | any ``BilliardsConfig`` field, e.g. ``contact_rule="elastic"`` |
+
+    An unknown argument raises ``UnknownConfigFieldError`` (an
+    ``InvalidConfigError`` and a ``TypeError``).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

@@ -20,7 +20,7 @@ from .adapters import (
     state_space,
 )
 from .config import BilliardsConfig, get_config
-from .physics import World
+from .physics import World, check_vector_action
 
 
 class BilliardsParallelEnv(ParallelEnv):
@@ -45,7 +45,8 @@ class BilliardsParallelEnv(ParallelEnv):
     shape or dtype, NaN or inf raise ``InvalidActionError`` (a ``ValueError``)
     and leave the world unchanged. The controlled ego is kinematic: when it
     touches a ball it stops for the rest of the step and the ball reflects as
-    off a static wall (STOVE's rule).
+    off a static wall (``contact_rule``: always under ``"stove"``, v0; only while
+    it approaches the ego under ``"elastic"``, v1).
 
     ## Observation spaces
 
@@ -70,15 +71,38 @@ class BilliardsParallelEnv(ParallelEnv):
 
     ## Starting state
 
-    Ball centres uniform in the middle half of the box without overlap;
-    velocities normal, rescaled so that the norm of all velocities together is
-    0.5 (STOVE). ``reset(options={"state": s})`` starts from a given (n, 4)
-    state instead.
+    Ball centres uniform in the middle half of the box, the whole configuration
+    redrawn until no pair overlaps; velocities normal, rescaled so that the norm
+    of all velocities together is 0.5 (STOVE). ``reset(options={"state": s})``
+    starts from a given (n, 4) state instead: every ball inside the box, no
+    overlap, speeds <= ``max_speed`` (else ``InvalidStateError``).
 
     ## Episode end
 
     No termination. All agents are truncated after ``max_cycles`` steps
-    (default 100); stepping after that raises ``RuntimeError``.
+    (default 100); stepping after that, or before ``reset()``, raises
+    ``RuntimeError``. The AEC view (``billiards_v0.env()``) checks each action at
+    its own agent's turn (``InvalidActionError``, nothing stored, the env stays
+    usable); its order errors are PettingZoo's ``OrderEnforcingWrapper``'s: a step
+    before ``reset()`` raises ``AssertionError``, a step after every agent is done
+    only warns.
+
+    ## Version History
+
+    * v1 (``billiards_v1``): ``contact_rule="elastic"``. Under STOVE's rule a ball's
+      normal velocity is negated at every touch, also while it already moves away,
+      and the ego moves one substep before its contacts are tested, so a ball can
+      sink into the ego and flip back and forth inside it: measured with uniform
+      random actions, 4.5% of continuous 100-step episodes overlap by more than 0.1
+      and single contacts last up to thousands of steps in long episodes. The
+      elastic rule reflects a ball only while it approaches the ego and tests
+      contacts before the ego moves, so no ball overlaps the ego by more than one
+      substep of travel and nothing locks (docs/contact-rules.md has the figures).
+    * v0 (``billiards_v0``): the paper's environment, STOVE's contact rule, kept bit for
+      bit for reproducing the paper and STOVE. Since billiards-env 0.2 a reset
+      state that overlaps, reaches into a wall or exceeds ``max_speed`` is refused
+      (``InvalidStateError``), and starts are drawn as STOVE draws them (the whole
+      configuration again until no pair overlaps).
 
     ## Arguments
 
@@ -133,7 +157,8 @@ class BilliardsParallelEnv(ParallelEnv):
         self.np_random, self.np_random_seed = seeding.np_random()
         self.num_cycles = 0
         self._reset_done = False
-        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"], "billiards_v0")
+        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"],
+                                  self.metadata["name"])
 
     def observation_space(self, agent: str):
         return self.observation_spaces[self._known(agent)]
@@ -145,6 +170,15 @@ class BilliardsParallelEnv(ParallelEnv):
         if agent not in self.observation_spaces:
             raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
         return agent
+
+    def check_action(self, agent: str, action: Any) -> None:
+        """Raise ``InvalidActionError`` if ``action`` is not valid for ``agent``
+        (``KeyError`` for an unknown agent); changes nothing."""
+        self._known(agent)
+        if agent == "ego":
+            self.world.check_actions(action, None)
+        else:
+            check_vector_action(action, 1.0, agent)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None or not self._reset_done:

@@ -181,12 +181,15 @@ class World:
         self._touched.add(j)
 
     def _ego_contact(self, j: int, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-        # The ego's contact rule, done by hand (pymunk's own response is switched off):
-        # the ego touches ball j when their positions one substep ahead overlap; the
-        # ego then stops for the rest of the step, and the ball's velocity component
-        # along the line of centres is negated, as off a static wall: always under
-        # "stove" (STOVE's rule), only while the ball approaches the ego under "elastic".
-        arbiter.process_collision = False
+        arbiter.process_collision = False  # pymunk's own ego-ball response is switched off
+        self._contact(j)
+
+    def _contact(self, j: int) -> None:
+        # The ego's contact rule: the ego touches ball j when their positions one
+        # substep ahead overlap; the ego then stops for the rest of the step, and the
+        # ball's velocity component along the line of centres is negated, as off a
+        # static wall: always under "stove" (STOVE's rule), only while the ball
+        # approaches the ego under "elastic".
         ego, ball, dt = self._ego, self.bodies[j], self.dt
         (ex, ey), (evx, evy) = ego.position, ego.velocity
         (bx, by), (bvx, bvy) = ball.position, ball.velocity
@@ -202,6 +205,16 @@ class World:
             if self._stove_rule or vn < 0.0:
                 ball.velocity = (bvx - 2.0 * vn * wx, bvy - 2.0 * vn * wy)
         ego.velocity = (0.0, 0.0)
+
+    def _look_ahead(self) -> None:
+        """Apply the contact rule before a substep whose velocities pymunk has not
+        checked (the first of a step, and the one after the ego's wall bounce): pymunk
+        tests contacts only after moving the bodies, so without this the ego would
+        move one substep into a ball. Only under "elastic"; "stove" keeps STOVE's
+        behaviour, where that first substep can end inside a ball."""
+        if not self._stove_rule:
+            for j in range(1, self.n):
+                self._contact(j)
 
     # ------------------------------------------------------------------ state
     def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
@@ -349,6 +362,8 @@ class World:
             self.shapes[0].unsafe_set_radius(self.radius + 1.01 * closing * self.dt + 1e-9)
         self._load(state)
         self._touched.clear()
+        if cfg.controlled:
+            self._look_ahead()
         self._integrate()
         self._state = self._read_state()
         return len(self._touched)
@@ -379,6 +394,7 @@ class World:
             done += k
             if done < n_sub:
                 self._reflect_ego()
+                self._look_ahead()
                 step(dt)
                 done += 1
 
