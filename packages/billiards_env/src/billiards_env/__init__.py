@@ -50,10 +50,10 @@ def _register() -> None:
                 kwargs={"preset": preset, "contact_rule": rule},
                 max_episode_steps=MAX_EPISODE_STEPS,
             )
-    for version in ("billiards_v0", "billiards_v1"):
+    for module in ("billiards_v0", "billiards_v1"):
         for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
             pettingzoo.register(
-                kind, f"billiards/{version}", entry_point=f"billiards_env.{version}:{entry}", max_cycles=100
+                kind, f"billiards/{module}", entry_point=f"billiards_env.{module}:{entry}", max_cycles=100
             )
 
 
