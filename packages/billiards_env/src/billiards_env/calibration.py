@@ -187,3 +187,47 @@ def contact_stats(preset: str, contact_rule: str, episodes: int = 400, steps: in
     return ContactStats(preset, contact_rule, actions, episodes, steps, float(r.mean()),
                         float(r.std(ddof=1) / np.sqrt(len(r))) if len(r) > 1 else float("nan"),
                         overlapped / episodes, deepest, longest, longest_same, 1e6 * elapsed / (episodes * steps))
+
+
+# ----------------------------------------------------------------------------- start distribution
+def stove_start_positions(rng, config, count: int):
+    """Reference sample of STOVE's start rule written as STOVE writes it (its
+    ``init_x``): draw every centre, start again while any pair overlaps; one
+    configuration at a time. (count, n, 2). For comparison with the batched sampler."""
+    import numpy as np
+
+    n, lo, hi = config.n_balls, config.size / 4, 3 * config.size / 4
+    out = np.empty((count, n, 2))
+    for k in range(count):
+        while True:
+            x = rng.uniform(lo, hi, size=(n, 2))
+            d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+            np.fill_diagonal(d, np.inf)
+            if (d >= 2 * config.radius).all():
+                break
+        out[k] = x
+    return out
+
+
+def pair_distances(positions):
+    """All pairwise centre distances of (count, n, 2) positions, flattened."""
+    import numpy as np
+
+    i, j = np.triu_indices(positions.shape[1], 1)
+    return np.linalg.norm(positions[:, i] - positions[:, j], axis=-1).ravel()
+
+
+def ks_statistic(a, b) -> float:
+    """Two-sample Kolmogorov-Smirnov statistic (largest gap between the two CDFs)."""
+    import numpy as np
+
+    a, b = np.sort(a), np.sort(b)
+    grid = np.concatenate([a, b])
+    fa = np.searchsorted(a, grid, side="right") / len(a)
+    fb = np.searchsorted(b, grid, side="right") / len(b)
+    return float(np.abs(fa - fb).max())
+
+
+def ks_critical(n: int, m: int, alpha: float = 0.001) -> float:
+    """The two-sample KS statistic's critical value at level ``alpha`` (asymptotic)."""
+    return math.sqrt(-0.5 * math.log(alpha / 2)) * math.sqrt((n + m) / (n * m))
