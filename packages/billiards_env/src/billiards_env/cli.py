@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .arguments import fps as _fps
 from .arguments import nonnegative_int as _nonnegative_int
 from .arguments import positive_int as _positive_int
-from .config import PRESETS, InvalidConfigError, get_config
+from .config import CONTACT_RULES, PRESETS, BilliardsConfig, InvalidConfigError, get_config
 from .files import atomic_write, write_gif
 from .gym_env import BilliardsEnv
 from .policies import BALL_POLICIES, DEFAULT_DATA_POLICY, EGO_POLICIES, make_ego_policy
@@ -81,8 +82,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_generate(args: argparse.Namespace) -> int:
     from . import datasets
 
-    cfg = get_config(args.preset)
+    cfg = get_config(args.preset, contact_rule=args.contact_rule)
     policy = args.policy or DEFAULT_DATA_POLICY[cfg.action_mode]
+    if args.train == 0 and args.test == 0:
+        raise ValueError("--train and --test are both 0: nothing to generate")
+    cpus = os.cpu_count() or 1
+    if args.workers > cpus:
+        print(f"billiards-env: --workers {args.workers} capped to {cpus} (the CPU count)", file=sys.stderr)
+        args.workers = cpus
     out = Path(args.out)
     rows = []
     t0 = time.perf_counter()
@@ -92,6 +99,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         ds = datasets.generate(
             args.preset, policy, count, args.length, seed=args.seed, split=split, images=not args.no_images,
             image_size=args.image_size, ball_policy=args.ball_policy, workers=args.workers, progress=not args.quiet,
+            contact_rule=args.contact_rule,
         )
         path = datasets.save(ds, out / f"{split}.npz")
         rows.append((split, ds.table1_row(), path))
@@ -167,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--policy", choices=sorted(EGO_POLICIES),
                      help="ego policy (default: monte-carlo for discrete, random for continuous presets)")
     gen.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
+    gen.add_argument("--contact-rule", default=BilliardsConfig.contact_rule, choices=CONTACT_RULES,
+                     help="ego contact rule: stove (the paper's, v0 envs) or elastic (v1 envs) (default %(default)s)")
     gen.add_argument("--train", type=_nonnegative_int, default=1000, help="train sequences (default 1000)")
     gen.add_argument("--test", type=_nonnegative_int, default=300, help="test sequences (default 300)")
     gen.add_argument("--length", type=_positive_int, default=100, help="steps per sequence (default 100)")
@@ -191,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--size", type=_positive_int, default=128, help="frame side in pixels")
-    rec.add_argument("--fps", type=float, default=10)
+    rec.add_argument("--fps", type=_fps, default=10, help="frames per second, in (0, 100] (default 10)")
     rec.add_argument("--out", required=True, help="output .gif or .mp4")
     rec.set_defaults(func=cmd_record)
     return parser
