@@ -88,6 +88,11 @@ class Renderer:
         self.world, self.mode, self.size, self.fps, self.caption = world, render_mode, render_size, fps, caption
         self._viewer: Viewer | None = None
 
+    def __getstate__(self) -> dict:
+        # A pickled env carries its world, not its window: the copy opens its own
+        # window at its first human render.
+        return {**self.__dict__, "_viewer": None}
+
     def render(self) -> np.ndarray | None:
         if self.mode is None:
             return None
