@@ -165,3 +165,59 @@ def test_async_vector_env_steps():
         assert obs.shape == (2, 3, 4)
     finally:
         envs.close()
+
+
+# ---------------------------------------------------------------- reset info
+def test_gym_reset_info_has_the_step_keys():
+    env = gym.make("Billiards-Avoid-v1")
+    _, reset_info = env.reset(seed=0)
+    _, _, _, _, step_info = env.step(env.action_space.sample())
+    assert reset_info == {"contacts": 0}
+    assert reset_info.keys() == step_info.keys()
+    assert type(reset_info["contacts"]) is type(step_info["contacts"]) is int
+
+
+@pytest.mark.parametrize("make", [billiards_v0.parallel_env, billiards_v1.parallel_env])
+def test_parallel_reset_infos_have_the_step_keys(make):
+    env = make(preset="avoid-crowded")
+    _, reset_infos = env.reset(seed=0)
+    _, _, _, _, step_infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+    assert reset_infos.keys() == step_infos.keys() == set(env.possible_agents)
+    for agent in env.possible_agents:
+        assert reset_infos[agent].keys() == step_infos[agent].keys()
+        for key, value in reset_infos[agent].items():
+            assert type(value) is type(step_infos[agent][key])
+    assert reset_infos["ego"] == {"contacts": 0} and reset_infos["ball_1"] == {"touched_ego": False}
+
+
+def test_aec_reset_infos_have_the_step_keys():
+    env = billiards_v1.env(preset="avoid-discrete")
+    env.reset(seed=0)
+    at_reset = {a: dict(env.infos[a]) for a in env.agents}
+    for _ in env.possible_agents:
+        env.step(env.action_space(env.agent_selection).sample())
+    for agent in env.possible_agents:
+        assert at_reset[agent].keys() == env.infos[agent].keys()
+
+
+def test_minari_records_infos(tmp_path, monkeypatch):
+    """Minari's DataCollector(record_infos=True) refuses an episode whose reset info
+    lacks the step keys; with them it stores ``contacts`` for every step."""
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("jax", reason="DataCollector needs minari[create] (jax)")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = minari.DataCollector(gym.make("Billiards-Avoid-v1", max_episode_steps=12), record_infos=True)
+    env.action_space.seed(0)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        truncated = False
+        while not truncated:
+            *_, truncated, _ = env.step(env.action_space.sample())
+    dataset = env.create_dataset("billiards/avoid/test-v0", algorithm_name="random")
+    episodes = list(dataset.iterate_episodes())
+    assert len(episodes) == 2
+    for ep in episodes:
+        assert ep.observations.shape == (13, 3, 4)
+        assert ep.infos["contacts"].shape == (13,)  # the reset info and 12 steps
+        assert ep.infos["contacts"][0] == 0
+        np.testing.assert_array_equal(ep.infos["contacts"][1:] > 0, ep.rewards < 0)

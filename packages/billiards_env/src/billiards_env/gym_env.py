@@ -44,7 +44,8 @@ class BilliardsEnv(gym.Env):
     ## Reward
 
     -1 for each step in which the ego touches another ball, else 0.
-    ``info["contacts"]`` is the number of balls touched in the step. The
+    ``info["contacts"]`` is the number of balls touched in the step (0 in
+    ``reset()``'s info, which has the same keys as ``step()``'s). The
     collision rate of an episode is the fraction of its steps with reward -1.
 
     ## Starting state
@@ -130,7 +131,7 @@ class BilliardsEnv(gym.Env):
         self._needs_reset = False
         if self.render_mode == "human":
             self.render()
-        return self._observe(), {}
+        return self._observe(), {"contacts": 0}  # step's keys, as Minari's DataCollector needs
 
     def step(self, action: Any):
         if self._needs_reset:

@@ -67,7 +67,8 @@ class BilliardsParallelEnv(ParallelEnv):
     ``ball_i``: +1 for each step in which it touches the ego (a pursuit
     objective; the scripted ``chaser`` pursues it), else 0.
     ``infos["ego"]["contacts"]`` is the number of balls the ego touched in the
-    step; ``infos["ball_i"]["touched_ego"]`` is a bool.
+    step; ``infos["ball_i"]["touched_ego"]`` is a bool. ``reset()`` returns the
+    same keys (0 and False), as Minari's ``DataCollector`` needs.
 
     ## Starting state
 
@@ -188,7 +189,7 @@ class BilliardsParallelEnv(ParallelEnv):
         self.num_cycles = 0
         self._reset_done = True
         obs = self._observations()
-        infos: dict[str, dict] = {a: {} for a in self.agents}
+        infos = self._infos(0, frozenset())  # step's keys, as Minari's DataCollector needs
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -212,10 +213,9 @@ class BilliardsParallelEnv(ParallelEnv):
         self.num_cycles += 1
         truncated = self.num_cycles >= self.max_cycles
         rewards = {"ego": -1.0 if contacts else 0.0}
-        infos: dict[str, dict] = {"ego": {"contacts": contacts}}
         for i, agent in enumerate(self.agents[1:], start=1):
             rewards[agent] = 1.0 if i in touched else 0.0
-            infos[agent] = {"touched_ego": i in touched}
+        infos = self._infos(contacts, touched)
         obs = self._observations()
         terminations = {a: False for a in self.agents}
         truncations = {a: truncated for a in self.agents}
@@ -224,6 +224,12 @@ class BilliardsParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _infos(self, contacts: int, touched: frozenset[int]) -> dict[str, dict]:
+        infos: dict[str, dict] = {"ego": {"contacts": contacts}}
+        for i, agent in enumerate(self.agents[1:], start=1):
+            infos[agent] = {"touched_ego": i in touched}
+        return infos
 
     def _observations(self) -> dict[str, Any]:
         obs = observe(self.world.get_state(), self.config, self.observation_type, self.image_size)
