@@ -12,7 +12,10 @@ from .config import BilliardsConfig
 from .physics import N_DISCRETE_ACTIONS, World
 from .render import Viewer, draw
 
-OBSERVATION_TYPES = ("state", "pixels", "both")
+OBSERVATION_TYPES = ("state", "flat", "pixels", "both")
+#: PettingZoo view: "global" (every agent gets the same rows, ball i in row i) or
+#: "agent" (the agent's own row first, then the others in ball order).
+OBSERVATION_VIEWS = ("global", "agent")
 
 
 def check_observation_type(observation_type: str, image_size: int) -> None:
@@ -30,10 +33,18 @@ def state_space(config: BilliardsConfig) -> spaces.Box:
     return spaces.Box(low, high, dtype=np.float32)
 
 
+def flat_state_space(config: BilliardsConfig) -> spaces.Box:
+    """float32 (n * 4,): :func:`state_space` with its rows concatenated."""
+    box = state_space(config)
+    return spaces.Box(box.low.ravel(), box.high.ravel(), dtype=np.float32)
+
+
 def observation_space(config: BilliardsConfig, observation_type: str, image_size: int) -> spaces.Space:
     pixels = spaces.Box(0, 255, (image_size, image_size, 3), dtype=np.uint8)
     if observation_type == "state":
         return state_space(config)
+    if observation_type == "flat":
+        return flat_state_space(config)
     if observation_type == "pixels":
         return pixels
     return spaces.Dict({"state": state_space(config), "pixels": pixels})
@@ -53,13 +64,22 @@ def ball_action_space() -> spaces.Box:
 
 
 def observe(state: np.ndarray, config: BilliardsConfig, observation_type: str, image_size: int) -> Any:
-    """The observation of a (n, 4) state: float32 state, uint8 pixels, or a dict of both."""
+    """The observation of a (n, 4) state: float32 state (flat: its rows concatenated),
+    uint8 pixels, or a dict of both."""
     if observation_type == "state":
         return state.astype(np.float32)
+    if observation_type == "flat":
+        return state.astype(np.float32).ravel()
     pixels = draw(state[:, :2], config.radius, config.size, image_size)
     if observation_type == "pixels":
         return pixels
     return {"state": state.astype(np.float32), "pixels": pixels}
+
+
+def agent_row_order(n: int, i: int) -> np.ndarray:
+    """Row order of ball ``i``'s agent-centric view: ``i`` first, then the others in
+    ball order (for every ball but the ego, the ego is the second row)."""
+    return np.array([i] + [j for j in range(n) if j != i])
 
 
 def check_render(render_mode: str | None, render_size: int, modes: list[str]) -> None:

@@ -37,9 +37,14 @@ class BilliardsEnv(gym.Env):
 
     ## Observation space
 
-    ``"state"`` (default): ``Box((n, 4), float32)``, rows [x, y, vx, vy] of
-    every ball, ego first. ``"pixels"``: ``(image_size, image_size, 3)``
-    uint8, ego red. ``"both"``: a Dict of the two.
+    | ``observation_type`` | space |
+    |---|---|
+    | ``"state"`` (default) | ``Box((n, 4), float32)``: rows [x, y, vx, vy] of every ball, ego first |
+    | ``"flat"`` | ``Box((n * 4,), float32)``: the same rows concatenated, for SB3's ``MlpPolicy``, RLlib's default encoders and other vector-input libraries |
+    | ``"pixels"`` | ``Box(0, 255, (image_size, image_size, 3), uint8)``, ego red; with SB3's ``CnnPolicy`` at 32x32 use ``gnn_agent.baselines.cnn.SmallCNN`` (NatureCNN needs >= 36 px) |
+    | ``"both"`` | ``Dict(state=..., pixels=...)`` |
+
+    docs/ecosystem.md says which to use with which library.
 
     ## Reward
 
@@ -86,13 +91,14 @@ class BilliardsEnv(gym.Env):
     |---|---|---|
     | ``preset`` | ``"avoid-continuous"`` | preset name or a ``BilliardsConfig`` |
     | ``ball_policy`` | ``"passive"`` | other balls: ``"passive"`` (free motion), ``"random"`` or ``"chaser"`` (steer toward the ego) |
-    | ``observation_type`` | ``"state"`` | ``"state"``, ``"pixels"`` or ``"both"`` |
+    | ``observation_type`` | ``"state"`` | ``"state"``, ``"flat"``, ``"pixels"`` or ``"both"`` |
     | ``image_size`` | 32 | side of pixel observations |
     | ``render_mode`` | None | ``"human"`` or ``"rgb_array"`` |
     | ``render_size`` | 256 | side of rendered frames |
     | ``**overrides`` | | any ``BilliardsConfig`` field, e.g. ``contact_rule="elastic"`` |
 
-    An unknown argument raises ``UnknownConfigFieldError`` (an
+    The env pickles (and deep-copies) with its episode: a copy goes on exactly as
+    the original. An unknown argument raises ``UnknownConfigFieldError`` (an
     ``InvalidConfigError`` and a ``TypeError``).
     """
 

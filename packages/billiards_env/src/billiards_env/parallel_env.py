@@ -9,7 +9,9 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from .adapters import (
+    OBSERVATION_VIEWS,
     Renderer,
+    agent_row_order,
     ball_action_space,
     check_observation_type,
     check_render,
@@ -20,7 +22,7 @@ from .adapters import (
     state_space,
 )
 from .config import BilliardsConfig, get_config
-from .physics import World, check_vector_action
+from .physics import DISCRETE_DIRECTIONS, World, check_discrete_action, check_vector_action
 
 
 class BilliardsParallelEnv(ParallelEnv):
@@ -40,6 +42,12 @@ class BilliardsParallelEnv(ParallelEnv):
     | ``ego`` | ``continuous`` (avoid-continuous, avoid-crowded) | ``Box(-2, 2, (2,), float32)`` | acceleration: velocity += 0.5 * a per step, speed capped at 2 |
     | ``ego`` | ``none`` (billiards, gravity, multi-billiards) | ``Box(-1, 1, (2,), float32)`` | as ``ball_i`` |
     | ``ball_i`` | all | ``Box(-1, 1, (2,), float32)`` | acceleration: velocity += 0.2 * a per step; while a != 0 the speed is capped at 0.6; a = 0 is free billiard motion |
+    | ``ball_i``, ``shared_action_space=True`` | ``discrete`` | ``Discrete(9)`` | acceleration ``DISCRETE_DIRECTIONS[k]`` (unit vectors; 0 = free motion) |
+    | ``ball_i``, ``shared_action_space=True`` | ``continuous`` | ``Box(-2, 2, (2,), float32)`` | acceleration a / 2 |
+
+    ``shared_action_space=True`` gives every agent the ego's space (one policy for
+    all balls: SuperSuit's ``pettingzoo_env_to_vec_env_v1`` refuses inconsistent
+    spaces); the ball's own acceleration is then mapped from it as in the table.
 
     Out-of-range finite continuous actions are clipped to the box. Wrong
     shape or dtype, NaN or inf raise ``InvalidActionError`` (a ``ValueError``)
@@ -50,13 +58,22 @@ class BilliardsParallelEnv(ParallelEnv):
 
     ## Observation spaces
 
-    Every agent observes the whole world (the same array, row i = ball i,
-    ego first):
+    Every agent observes the whole world, in one of two views:
 
-    | ``observation_type`` | space |
+    | ``observation_view`` | what each agent gets |
+    |---|---|
+    | ``"global"`` (default) | the same observation for every agent: row i = ball i, ego first (in pixels the ego is red) |
+    | ``"agent"`` | agent-centric: the world with the balls renumbered so that the agent is first, then the others in ball order (a ball sees the ego second; the ego's view is the global one); in pixels the agent's own ball is red |
+
+    The agent view lets a policy shared between agents (SuperSuit's parameter
+    sharing, RLlib, TorchRL) tell which ball it acts for; the role (ego or ball)
+    and identity are not in it: SuperSuit's ``agent_indicator_v0`` appends them.
+
+    | ``observation_type`` | space (the same for every agent) |
     |---|---|
     | ``"state"`` (default) | ``Box((n, 4), float32)``: rows [x, y, vx, vy]; x, y in [0, size], speeds <= ``max_speed`` |
-    | ``"pixels"`` | ``Box(0, 255, (image_size, image_size, 3), uint8)``, ego red |
+    | ``"flat"`` | ``Box((n * 4,), float32)``: the same rows concatenated (SB3/SuperSuit ``MlpPolicy``, RLlib's default encoders) |
+    | ``"pixels"`` | ``Box(0, 255, (image_size, image_size, 3), uint8)`` |
     | ``"both"`` | ``Dict(state=..., pixels=...)`` |
 
     ``state()`` returns the float32 (n, 4) state (``state_space``).
@@ -110,12 +127,17 @@ class BilliardsParallelEnv(ParallelEnv):
     | argument | default | meaning |
     |---|---|---|
     | ``preset`` | ``"avoid-continuous"`` | preset name or a ``BilliardsConfig`` |
-    | ``observation_type`` | ``"state"`` | ``"state"``, ``"pixels"`` or ``"both"`` |
+    | ``observation_type`` | ``"state"`` | ``"state"``, ``"flat"``, ``"pixels"`` or ``"both"`` |
+    | ``observation_view`` | ``"global"`` | ``"global"`` or ``"agent"`` (own row first) |
+    | ``shared_action_space`` | False | every agent gets the ego's action space |
     | ``image_size`` | 32 | side of pixel observations |
     | ``render_mode`` | None | ``"human"`` (pygame window) or ``"rgb_array"`` |
     | ``render_size`` | 256 | side of rendered frames |
     | ``max_cycles`` | 100 | steps per episode |
     | ``**overrides`` | | any ``BilliardsConfig`` field, e.g. ``substeps=20`` |
+
+    The env and its AEC view pickle (and deep-copy) with their episode.
+    docs/ecosystem.md says which options to use with which library.
     """
 
     metadata = {
@@ -130,6 +152,8 @@ class BilliardsParallelEnv(ParallelEnv):
         preset: str | BilliardsConfig = "avoid-continuous",
         *,
         observation_type: str = "state",
+        observation_view: str = "global",
+        shared_action_space: bool = False,
         image_size: int = 32,
         render_mode: str | None = None,
         render_size: int = 256,
@@ -138,10 +162,16 @@ class BilliardsParallelEnv(ParallelEnv):
     ) -> None:
         self.config = get_config(preset, **overrides)
         check_observation_type(observation_type, image_size)
+        if observation_view not in OBSERVATION_VIEWS:
+            raise ValueError(f"observation_view must be one of {OBSERVATION_VIEWS}, got {observation_view!r}")
+        if not isinstance(shared_action_space, bool):
+            raise ValueError(f"shared_action_space must be a bool, got {shared_action_space!r}")
         check_render(render_mode, render_size, self.metadata["render_modes"])
         if isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1:
             raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
         self.observation_type = observation_type
+        self.observation_view = observation_view
+        self.shared_action_space = shared_action_space
         self.image_size = image_size
         self.render_mode = render_mode
         self.render_size = render_size
@@ -152,8 +182,11 @@ class BilliardsParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         obs_space = observation_space(self.config, observation_type, image_size)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
-        self.action_spaces = {a: ball_action_space() for a in self.possible_agents[1:]}
-        self.action_spaces["ego"] = ego_action_space(self.config)
+        ego_space = ego_action_space(self.config)
+        ball_space = ego_space if shared_action_space else ball_action_space()
+        self.action_spaces = {a: ball_space for a in self.possible_agents[1:]}
+        self.action_spaces["ego"] = ego_space
+        self._agent_rows = {a: agent_row_order(n, i) for i, a in enumerate(self.possible_agents)}
         self.state_space = state_space(self.config)
         self.np_random, self.np_random_seed = seeding.np_random()
         self.num_cycles = 0
@@ -179,7 +212,19 @@ class BilliardsParallelEnv(ParallelEnv):
         if agent == "ego":
             self.world.check_actions(action, None)
         else:
-            check_vector_action(action, 1.0, agent)
+            self._ball_acceleration(agent, action)
+
+    def _ball_acceleration(self, agent: str, action: Any) -> Any:
+        """A ball's action as the world takes it: an acceleration in [-1, 1]^2.
+        Under ``shared_action_space`` a ball acts in the ego's space: ``Discrete(9)``
+        picks the unit direction ``DISCRETE_DIRECTIONS[k]`` (0: none), a
+        ``Box(-b, b)`` action is divided by ``b``."""
+        if not self.shared_action_space or self.config.action_mode == "none":
+            return check_vector_action(action, 1.0, agent)
+        if self.config.action_mode == "discrete":
+            return DISCRETE_DIRECTIONS[check_discrete_action(action, agent)]
+        bound = self.config.ego_action_bound
+        return check_vector_action(action, bound, agent) / bound
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None or not self._reset_done:
@@ -207,7 +252,7 @@ class BilliardsParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"missing action(s) for agent(s) {missing}")
-        others = [actions[a] for a in self.agents[1:]]
+        others = [self._ball_acceleration(a, actions[a]) for a in self.agents[1:]]
         contacts = self.world.step(actions["ego"], others)  # validates before changing anything
         touched = self.world.touched
         self.num_cycles += 1
@@ -232,7 +277,12 @@ class BilliardsParallelEnv(ParallelEnv):
         return infos
 
     def _observations(self) -> dict[str, Any]:
-        obs = observe(self.world.get_state(), self.config, self.observation_type, self.image_size)
+        state = self.world.get_state()
+        cfg, kind, size = self.config, self.observation_type, self.image_size
+        if self.observation_view == "agent":
+            # the world with the balls renumbered so that the agent is ball 0
+            return {a: observe(state[self._agent_rows[a]], cfg, kind, size) for a in self.agents}
+        obs = observe(state, cfg, kind, size)
         # Every agent sees the same world; give each its own copy so that an
         # agent's buffer can be changed without touching the others'.
         return {a: _copy(obs) for a in self.agents}
