@@ -108,6 +108,7 @@ def cmd_ppo_train(args: argparse.Namespace) -> int:
 def cmd_ppo_eval(args: argparse.Namespace) -> int:
     from .evaluation import evaluate_policies, write_report
 
+    require("ppo")
     results = evaluate_policies(["ppo"], args.preset, episodes=args.episodes, seed=args.seed, batch=args.batch,
                                 ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
                                 log=None if args.quiet else print, ppo_model=args.model)
