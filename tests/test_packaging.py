@@ -180,7 +180,7 @@ def test_fresh_venv_runs_the_readme_quick_starts(dist, tmp_path, request):
     assert out.stdout.count("ok ") == len(readme_examples()) and "ran pettingzoo.make(" in out.stdout
     where = run(py, "-c", "import billiards_env as b, gnn_agent as g; print(b.__version__, g.__version__, b.__file__, "
                 "g.__file__)", cwd=work, env=env).stdout
-    assert where.startswith("0.1.0 0.1.0 ") and str(ROOT) not in where and str(env_dir) in where
+    assert where.startswith(f"{version('billiards-env')} {version('gnn-agent')} ") and str(ROOT) not in where and str(env_dir) in where
     # what the READMEs say next to pettingzoo.make: without importing billiards_env it is not registered
     assert run(py, "-c", NAMESPACE_CHECK, cwd=work, env=env).stdout.strip() == "NamespaceNotFound"
     for cli, sub in (("billiards-env", "generate"), ("gnn-agent", "evaluate")):
