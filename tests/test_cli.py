@@ -15,6 +15,9 @@ def test_demo_writes_a_report_and_a_gif(tmp_path, capsys):
         assert policy in printed
     frames = iio.imread(tmp_path / "episode.gif", index=None)
     assert frames.shape[0] == 101 and frames.shape[-1] in (3, 4)
+    # a video frame: the box inside a grey wall, text strips above and below (billiards_env.render.video_frames)
+    assert frames.shape[2] == 192 + 2 * 3 and frames.shape[1] > frames.shape[2]
+    assert frames[0, frames.shape[1] // 2, 0, :3].tolist() == [150, 150, 150]
     assert f"report: {tmp_path / 'report.md'}" in printed
 
 
@@ -52,6 +55,17 @@ def test_generate_info_record(tmp_path, capsys):
     gif = tmp_path / "seq.gif"
     assert main(["record", "--data", str(out / "test.npz"), "--index", "2", "--out", str(gif)]) == 0
     assert iio.imread(gif, index=None).shape[0] == 11  # initial state + 10 steps
+    # the contact steps of a sequence are marked ("contact" in red at the bottom right), the others not
+    from billiards_env import datasets
+
+    contacts = datasets.load(out / "test.npz").rewards[0, :, 0] < 0
+    assert 0 < contacts.sum() < len(contacts)  # this sequence has both (seeded)
+    first = tmp_path / "first.gif"
+    assert main(["record", "--data", str(out / "test.npz"), "--index", "0", "--out", str(first)]) == 0
+    frames = iio.imread(first, index=None)[..., :3].astype(int)
+    corner = frames[:, -14:, -60:]
+    red = ((corner[..., 0] > 180) & (corner[..., 1] < 140)).any(axis=(1, 2))
+    assert red.tolist() == [False, *contacts.tolist()]
     live = tmp_path / "live.gif"
     assert main(["record", "--preset", "avoid-continuous", "--out", str(live)]) == 0
     assert iio.imread(live, index=None).shape[0] == 101

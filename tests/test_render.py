@@ -62,3 +62,70 @@ def test_parallel_env_render_modes():
     env.reset(seed=0)
     assert env.render().shape == (64, 64, 3)
     assert billiards_v0.parallel_env().render() is None
+
+
+# ---------------------------------------------------------------- observations stay plain
+#: sha256 of draw(STATE) at 32x32, and of the pixel observations of a fixed-seed episode, taken before
+#: video frames got walls, labels and contact marks: observations and datasets must not change
+PLAIN_FRAME_SHA256 = "07ff35590205cf795314791d47574076fa11aa4e1ac20e07ebb60962f6dbf889"
+PIXEL_EPISODE_SHA256 = "755d759881f653e2e975c4af5fd5b2986703ff9f62b4a9e0006d5fa12980d17c"
+
+
+def test_observation_pixels_are_unchanged_by_the_video_decorations():
+    import hashlib
+
+    assert hashlib.sha256(draw(STATE[:, :2], 1.0, 10.0, 32).tobytes()).hexdigest() == PLAIN_FRAME_SHA256
+    env = BilliardsEnv("avoid-continuous", observation_type="pixels")
+    obs, _ = env.reset(seed=3)
+    h = hashlib.sha256(obs.tobytes())
+    for _ in range(20):
+        obs, *_ = env.step(np.array([1.0, -0.5], np.float32))
+        h.update(obs.tobytes())
+    assert h.hexdigest() == PIXEL_EPISODE_SHA256
+
+
+def test_dataset_images_are_the_plain_frames():
+    from billiards_env import datasets
+
+    ds = datasets.generate("avoid-discrete", "random", 2, 5, seed=0, workers=1, progress=False)
+    np.testing.assert_array_equal(ds.images, draw(ds.states[..., :2], 1.0, 10.0, 32))
+
+
+# ---------------------------------------------------------------- video frames
+def test_video_frames_draw_walls_label_step_and_contact():
+    from billiards_env.render import CONTACT_COLOR, WALL_COLOR, video_frames
+
+    size = 96
+    positions = np.stack([STATE[:, :2], STATE[:, :2]])
+    frames = video_frames(positions, 1.0, 10.0, size, label="gt-mpc H=10", contacts=[False, True], total_steps=100)
+    wall = max(2, size // 64)
+    strip = (frames.shape[1] - size - 2 * wall) // 2
+    assert frames.shape == (2, size + 2 * wall + 2 * strip, size + 2 * wall, 3)
+    box = frames[0, strip + wall : strip + wall + size, wall : wall + size]
+    np.testing.assert_array_equal(box, draw(STATE[:, :2], 1.0, 10.0, size))  # the balls as observations draw them
+    # the walls: a grey line all around the box
+    for edge in (frames[0, strip, :], frames[0, -strip - 1, :], frames[0, strip:-strip, 0], frames[0, strip:-strip, -1]):
+        assert (edge == WALL_COLOR).all()
+    # text above (the label) and below (the step counter)
+    assert frames[0, :strip].max() > 150 and frames[0, -strip:].max() > 150
+    # a contact frame: a white ring around the ego (outside the ball: the box differs only there) and "contact"
+    hit = frames[1, strip + wall : strip + wall + size, wall : wall + size]
+    changed = np.argwhere((hit != box).any(-1))
+    ego = np.array([size * 0.25, size * 0.25])  # (row, column) of the ego at (2.5, 7.5)
+    dist = np.linalg.norm(changed + 0.5 - ego, axis=1)
+    assert len(changed) > 20 and dist.min() > size / 10 - 1 and dist.max() < size / 10 + 6
+    assert (hit == CONTACT_COLOR).all(-1).sum() > 20
+    right = frames[:, -strip:, frames.shape[2] // 2 :]
+    assert right[0].max() < 100 < right[1].max()  # "contact" only on the contact frame
+    assert not np.array_equal(frames[0, -strip:], video_frames(positions[:1], 1.0, 10.0, size, first_step=7)[0, -strip:])
+
+
+def test_video_frames_cut_a_long_label_and_check_their_input():
+    from billiards_env.render import video_frames
+
+    long = video_frames(STATE[None, :, :2], 1.0, 10.0, 64, label="x" * 200)
+    assert long.shape[2] == 64 + 2 * 2  # the label never widens the frame
+    with pytest.raises(ValueError, match="contacts"):
+        video_frames(STATE[None, :, :2], 1.0, 10.0, 64, contacts=[True, False])
+    with pytest.raises(ValueError, match="positions"):
+        video_frames(STATE[:, :2], 1.0, 10.0, 64)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import MAX_EPISODE_STEPS, __version__
 from .arguments import fps as _fps
 from .arguments import nonnegative_int as _nonnegative_int
 from .arguments import positive_int as _positive_int
@@ -19,24 +19,32 @@ from .config import CONTACT_RULES, PRESETS, BilliardsConfig, InvalidConfigError,
 from .files import atomic_write, write_gif
 from .gym_env import BilliardsEnv
 from .policies import BALL_POLICIES, DEFAULT_DATA_POLICY, EGO_POLICIES, make_ego_policy
+from .render import VIDEO_SIZE, video_frames
 
 
-def run_episode(env: BilliardsEnv, policy_name: str, seed: int, frames: list | None = None) -> float:
-    """One episode with a scripted ego policy; returns its collision rate."""
+def run_episode(env: BilliardsEnv, policy_name: str, seed: int, trace: list | None = None) -> float:
+    """One episode with a scripted ego policy; returns its collision rate. ``trace`` collects
+    (positions, contact) of the reset state and of every step, for :func:`episode_video`."""
     policy = make_ego_policy(policy_name, env.config)
     rng = np.random.default_rng(seed + 1_000_003)
     obs, _ = env.reset(seed=seed)
     policy.reset(rng)
     hits = 0
-    steps = 100
-    if frames is not None:
-        frames.append(env.render())
-    for _ in range(steps):
+    if trace is not None:
+        trace.append((env.world.get_state()[:, :2], False))
+    for _ in range(MAX_EPISODE_STEPS):
         obs, reward, _, _, _ = env.step(policy(obs, rng))
         hits += reward < 0
-        if frames is not None:
-            frames.append(env.render())
-    return hits / steps
+        if trace is not None:
+            trace.append((env.world.get_state()[:, :2], reward < 0))
+    return hits / MAX_EPISODE_STEPS
+
+
+def episode_video(trace: list, config: BilliardsConfig, label: str, size: int = VIDEO_SIZE) -> np.ndarray:
+    """The video frames of a :func:`run_episode` trace."""
+    positions, contacts = zip(*trace)
+    return video_frames(np.stack(positions), config.radius, config.size, size, label=label, contacts=np.array(contacts),
+                        total_steps=len(trace) - 1)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -45,7 +53,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     rows = []
     t0 = time.perf_counter()
     for preset in args.presets:
-        env = BilliardsEnv(preset, ball_policy=args.ball_policy, render_mode="rgb_array", render_size=128)
+        env = BilliardsEnv(preset, ball_policy=args.ball_policy)
         for policy in args.policies:
             rates = np.array([run_episode(env, policy, args.seed + e) for e in range(args.episodes)])
             se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
@@ -53,11 +61,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"{preset:18s} {policy:12s} collision rate {rates.mean():.4f} +- {se:.4f}")
         env.close()
-    frames: list = []
-    gif_env = BilliardsEnv(args.presets[0], ball_policy=args.ball_policy, render_mode="rgb_array", render_size=128)
-    run_episode(gif_env, args.policies[0], args.seed, frames)
+    trace: list = []
+    gif_env = BilliardsEnv(args.presets[0], ball_policy=args.ball_policy)
+    run_episode(gif_env, args.policies[0], args.seed, trace)
     gif = out / "episode.gif"
-    write_gif(gif, frames)
+    write_gif(gif, episode_video(trace, gif_env.config, f"{args.policies[0]} ego, {args.presets[0]}"))
     lines = [
         "# billiards-env demo",
         "",
@@ -133,7 +141,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     from . import datasets
-    from .render import draw
 
     out = Path(args.out)
     if args.data:
@@ -142,14 +149,21 @@ def cmd_record(args: argparse.Namespace) -> int:
             raise ValueError(f"--index must be in [0, {ds.n_sequences}), got {args.index}")
         cfg = ds.config
         states = ds.states[args.index]
-        if ds.initial_states is not None:
+        contacts = ds.rewards[args.index, :, 0] < 0
+        first = 1
+        if ds.initial_states is not None:  # frame 0: the reset state, before any step
             states = np.concatenate([ds.initial_states[args.index][None], states])
-        frames = list(draw(states[:, :2], cfg.radius, cfg.size, args.size))
+            contacts, first = np.concatenate([[False], contacts]), 0
+        label = f"{ds.metadata['policy']} ego, sequence {args.index}"
+        frames = video_frames(states[:, :, :2], cfg.radius, cfg.size, args.size, label=label, contacts=contacts,
+                              first_step=first, total_steps=ds.length)
     else:
         cfg = get_config(args.preset)
-        env = BilliardsEnv(args.preset, ball_policy=args.ball_policy, render_mode="rgb_array", render_size=args.size)
-        frames = []
-        run_episode(env, args.policy or DEFAULT_DATA_POLICY[cfg.action_mode], args.seed, frames)
+        env = BilliardsEnv(args.preset, ball_policy=args.ball_policy)
+        policy = args.policy or DEFAULT_DATA_POLICY[cfg.action_mode]
+        trace: list = []
+        run_episode(env, policy, args.seed, trace)
+        frames = episode_video(trace, cfg, f"{policy} ego, {args.preset}", args.size)
     write_gif(out, frames, fps=args.fps)
     print(f"wrote {out} ({len(frames)} frames)")
     return 0
@@ -200,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--policy", choices=sorted(EGO_POLICIES), help="ego policy of a live episode")
     rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
     rec.add_argument("--seed", type=int, default=0)
-    rec.add_argument("--size", type=_positive_int, default=128, help="frame side in pixels")
+    rec.add_argument("--size", type=_positive_int, default=VIDEO_SIZE, help="side of the box in pixels")
     rec.add_argument("--fps", type=_fps, default=10, help="frames per second, in (0, 100] (default 10)")
     rec.add_argument("--out", required=True, help="output .gif or .mp4")
     rec.set_defaults(func=cmd_record)
