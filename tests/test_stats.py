@@ -77,6 +77,20 @@ def test_ratio_claims_are_resolved_only_by_disjoint_intervals():
     close = stats.RateInterval(0.0090, 0.0070, 0.0110, 100)
     assert stats.ratio_claim(ppo, close).startswith("not resolved: the 95% intervals overlap")
     zero = stats.RateInterval(0.0, 0.0, 0.0037, 10)
-    assert stats.ratio_claim(ppo, zero).startswith("not resolved: a rate is 0")
-    assert "at least 2.1x" in stats.ratio_claim(ppo, zero)
-    assert "overlap" in stats.ratio_claim(close, stats.RateInterval(0.0, 0.0, 0.008, 10))
+    assert stats.ratio_claim(ppo, zero) == ("ratio not resolved (a rate is 0: 0.0101 [0.0078, 0.0125] vs 0.0000 "
+                                            "[0.0000, 0.0037]); the intervals are disjoint: at least 2.1x fewer "
+                                            "collisions at their ends")
+    assert stats.ratio_claim(close, stats.RateInterval(0.0, 0.0, 0.008, 10)).startswith(
+        "not resolved: a rate is 0 and the 95% intervals overlap")
+
+
+def test_summary_interval_is_at_least_the_exact_one_on_the_count():
+    # the README's headline figures (100 episodes of 100 steps), stored as mean +- s.e. only
+    ppo = stats.summary_interval(0.0101, 0.0012, 100, 100)
+    assert (ppo.low, ppo.high) == pytest.approx((0.0101 - 1.96 * 0.0012, 0.0101 + 1.96 * 0.0012))
+    gnn = stats.summary_interval(0.0004, 0.0002, 100, 100)
+    assert gnn.low == pytest.approx(0.0004 - 1.96 * 0.0002)
+    assert gnn.high == pytest.approx(stats.clopper_pearson(4, 10_000)[1])  # wider than mean + 1.96 s.e.
+    assert stats.summary_interval(0.0, 0.0, 10, 100).high == pytest.approx(stats.clopper_pearson(0, 1000)[1])
+    with pytest.raises(ValueError):
+        stats.summary_interval(0.1, 0.01, 0, 100)

@@ -130,9 +130,14 @@ def rate_interval(episode_rates: Sequence[float], steps: int, confidence: float 
     return RateInterval(mean, min(cp_lo, bs_lo, mean), max(cp_hi, bs_hi, mean), len(rates), confidence)
 
 
-def normal_interval(rate: float, se: float, episodes: int, z: float = 1.96) -> RateInterval:
-    """mean +- z s.e., clipped to [0, 1]: for figures stored without their episodes (marked so in reports)."""
-    return RateInterval(rate, max(0.0, rate - z * se), min(1.0, rate + z * se), episodes)
+def summary_interval(rate: float, se: float, episodes: int, steps: int, z: float = 1.96) -> RateInterval:
+    """For a rate stored as mean and standard error only (no per-episode rates): mean +- z s.e.
+    (z = 1.96 for 95%), widened, as :func:`rate_interval` does, to contain the Clopper-Pearson
+    interval on the count of contact steps (rate x episodes x steps). Reports mark such intervals."""
+    if episodes < 1 or steps < 1 or not 0 <= rate <= 1 or not se >= 0:
+        raise ValueError(f"need 0 <= rate <= 1, se >= 0, episodes and steps >= 1; got {rate}, {se}, {episodes}, {steps}")
+    cp_lo, cp_hi = clopper_pearson(int(round(rate * episodes * steps)), episodes * steps)
+    return RateInterval(rate, max(0.0, min(rate - z * se, cp_lo)), min(1.0, max(rate + z * se, cp_hi)), episodes)
 
 
 def separated(a: RateInterval, b: RateInterval) -> bool:
@@ -145,9 +150,10 @@ def ratio_claim(worse: RateInterval, better: RateInterval) -> str:
     ratio only when the intervals are disjoint and neither rate is 0, with the ratio the interval
     ends still guarantee; otherwise why it is not resolved."""
     if worse.rate == 0 or better.rate == 0:
-        bound = (f"the intervals are disjoint: at least {worse.low / better.high:.1f}x fewer at their ends"
-                 if separated(worse, better) and worse.rate > better.rate else "the intervals overlap")
-        return f"not resolved: a rate is 0 ({worse.rate:.4f} vs {better.rate:.4f}), so no ratio; {bound}"
+        if separated(worse, better) and worse.rate > better.rate:
+            return (f"ratio not resolved (a rate is 0: {worse} vs {better}); the intervals are disjoint: at least "
+                    f"{worse.low / better.high:.1f}x fewer collisions at their ends")
+        return f"not resolved: a rate is 0 and the {worse.confidence:.0%} intervals overlap ({worse} vs {better})"
     if not separated(worse, better):
         return f"not resolved: the {worse.confidence:.0%} intervals overlap ({worse} vs {better})"
     if worse.rate < better.rate:
