@@ -45,7 +45,12 @@ def test_evaluate_writes_table_csv_plot_and_gifs(tmp_path, capsys):
         assert f"| {method} | {h} | 2 |" in table
     assert "| random |  | 2 |" in table
     rows = list(csv.DictReader(open(out / "results.csv")))
-    assert len(rows) == 5 and {"collision_rate", "se", "latency_median_ms", "latency_p95_ms"} <= set(rows[0])
+    assert len(rows) == 5 and {"collision_rate", "ci_low", "ci_high", "se", "latency_median_ms",
+                               "latency_p95_ms"} <= set(rows[0])
+    for r in rows:  # the interval holds the rate and is never empty (2 episodes of 100 steps: CP's bound at least)
+        assert float(r["ci_low"]) <= float(r["collision_rate"]) <= float(r["ci_high"])
+        assert float(r["ci_high"]) >= 0.0183
+    assert "| 95% interval |" in table and "Against random" in table
     assert (out / "collision_rates.png").is_file()
     assert (out / "gnn-mpc-h2.gif").is_file() and (out / "random.gif").is_file()
     assert f"report: {out / 'table.md'}" in capsys.readouterr().out

@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from billiards_env import MAX_EPISODE_STEPS, BilliardsEnv, ego_action_space, get_config
+from billiards_env.render import video_frames
+from billiards_env.stats import CONFIDENCE, RateInterval, rate_interval, ratio_claim
 
 from . import PRETRAINED, SimulatorModel, load_model, pretrained_path
 from .planning import CEMConfig, MCTSConfig
@@ -45,16 +47,25 @@ class EvalResult:
     latencies: np.ndarray  # seconds per predict call
     batch: int
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
+    steps: int = MAX_EPISODE_STEPS  # steps per episode
+
+    @property
+    def interval(self) -> RateInterval:
+        """The collision rate with its 95% interval (:func:`billiards_env.stats.rate_interval`)."""
+        return rate_interval(self.rates, self.steps)
 
     @property
     def row(self) -> dict[str, Any]:
         r = self.rates
         lat = self.latencies * 1e3
+        ci = self.interval
         return {
             "method": self.method,
             "horizon": "" if self.horizon is None else self.horizon,
             "episodes": len(r),
             "collision_rate": float(r.mean()),
+            "ci_low": ci.low,
+            "ci_high": ci.high,
             "std": float(r.std(ddof=1)) if len(r) > 1 else float("nan"),
             "se": float(r.std(ddof=1) / np.sqrt(len(r))) if len(r) > 1 else float("nan"),
             "latency_median_ms": float(np.median(lat)),
@@ -76,35 +87,48 @@ def run_episodes(
     record: bool = False,
     method: str = "",
     horizon: int | None = None,
+    label: str | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> EvalResult:
-    """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the frames of episode 0."""
-    envs = [BilliardsEnv(preset, ball_policy=ball_policy, render_mode="rgb_array" if record and i == 0 else None,
-                         render_size=128) for i in range(min(batch, episodes))]
+    """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the video frames of episode 0
+    (:func:`billiards_env.render.video_frames`, labelled ``label``, by default the method, the
+    horizon and the seed). Batches of ``batch`` episodes run in lockstep; ``progress`` is called after every
+    lockstep step with the number of env steps it took (the batch's size)."""
+    envs = [BilliardsEnv(preset, ball_policy=ball_policy) for _ in range(min(batch, episodes))]
     rates: list[float] = []
     latencies: list[float] = []
-    frames: list[np.ndarray] = []
+    trace: list[tuple[np.ndarray, bool]] = []
     for start in range(0, episodes, len(envs)):
         ids = list(range(start, min(start + len(envs), episodes)))
         active = envs[: len(ids)]
         policy.reset()
         obs = [env.reset(seed=seed + e)[0] for env, e in zip(active, ids)]
         if record and start == 0:
-            frames.append(active[0].render())
+            trace.append((active[0].world.get_state()[:, :2], False))
         hits = np.zeros(len(ids))
         for _ in range(steps):
             t0 = time.perf_counter()
             actions, _ = policy.predict(np.stack(obs), deterministic=True)
             latencies.append(time.perf_counter() - t0)
+            contact = np.zeros(len(ids), bool)
             for j, env in enumerate(active):
                 obs[j], reward, _, _, _ = env.step(actions[j])
-                hits[j] += reward < 0
+                contact[j] = reward < 0
+            hits += contact
             if record and start == 0:
-                frames.append(active[0].render())
+                trace.append((active[0].world.get_state()[:, :2], bool(contact[0])))
+            if progress is not None:
+                progress(len(ids))
         rates.extend(hits / steps)
-        if progress is not None:
-            progress(len(ids))
-    return EvalResult(method, horizon, np.array(rates), np.array(latencies), len(envs), frames)
+    frames: list[np.ndarray] = []
+    if trace:
+        cfg = envs[0].config
+        positions, contacts = zip(*trace)
+        if label is None:
+            label = method + (f" H={horizon}" if horizon is not None else "") + f", seed {seed}"
+        frames = list(video_frames(np.stack(positions), cfg.radius, cfg.size, label=label,
+                                   contacts=np.array(contacts), total_steps=steps))
+    return EvalResult(method, horizon, np.array(rates), np.array(latencies), len(envs), frames, steps)
 
 
 def write_report(results: list[EvalResult], out: str | os.PathLike, title: str) -> Path:
@@ -117,16 +141,26 @@ def write_report(results: list[EvalResult], out: str | os.PathLike, title: str) 
     w.writeheader()
     w.writerows(rows)
     atomic_write(out / "results.csv", buf.getvalue())
-    lines = [f"# {title}", "", "| method | horizon | episodes | collision rate | std | s.e. | latency median (ms) | "
-             "latency p95 (ms) | batch K | decisions/s |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"# {title}", "", f"| method | horizon | episodes | collision rate | {CONFIDENCE:.0%} interval | std | s.e. | "
+             "latency median (ms) | latency p95 (ms) | batch K | decisions/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['method']} | {r['horizon']} | {r['episodes']} | {r['collision_rate']:.4f} | {r['std']:.4f} "
-                     f"| {r['se']:.4f} | {r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | {r['batch']} "
+        lines.append(f"| {r['method']} | {r['horizon']} | {r['episodes']} | {r['collision_rate']:.4f} "
+                     f"| [{r['ci_low']:.4f}, {r['ci_high']:.4f}] | {r['std']:.4f} | {r['se']:.4f} "
+                     f"| {r['latency_median_ms']:.1f} | {r['latency_p95_ms']:.1f} | {r['batch']} "
                      f"| {r['decisions_per_s']:.0f} |")
     lines += ["", f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact (mean, "
-              "std and standard error over episodes). Latency: wall time of one predict call for K environments.", ""]
+              "std and standard error over episodes). Interval: a bootstrap over the episodes (contact steps within "
+              "an episode are correlated; the episodes are independent), widened to contain the exact Clopper-Pearson "
+              "interval on the count of contact steps, so that a rate of 0 still has an upper bound "
+              "(`billiards_env.stats.rate_interval`, docs/design.md section 9). Latency: wall time of one predict call "
+              "for K environments.", ""]
+    if len(results) > 1:
+        worst = max(results, key=lambda r: r.interval.rate)
+        lines += [f"Against {_name(worst)} (the highest rate):", ""]
+        lines += [f"- {_name(r)}: {ratio_claim(worst.interval, r.interval)}" for r in results if r is not worst]
+        lines.append("")
     md = atomic_write(out / "table.md", "\n".join(lines))
-    _plot(rows, out / "collision_rates.png", title)
+    _plot(results, out / "collision_rates.png", title)
     for r in results:
         if r.frames:
             name = r.method + (f"-h{r.horizon}" if r.horizon is not None else "")
@@ -134,19 +168,33 @@ def write_report(results: list[EvalResult], out: str | os.PathLike, title: str) 
     return md
 
 
-def _plot(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+def _name(result: EvalResult) -> str:
+    return result.method + (f" H={result.horizon}" if result.horizon is not None else "")
+
+
+def _plot(results: list[EvalResult], path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = [f"{r['method']}" + (f"\nH={r['horizon']}" if r["horizon"] != "" else "") for r in rows]
-    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(rows)), 3.5))
-    ax.bar(range(len(rows)), [r["collision_rate"] for r in rows], yerr=[r["se"] for r in rows], capsize=4)
-    ax.set_xticks(range(len(rows)), labels, fontsize=8)
-    ax.set(ylabel="collision rate", title=title)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
+    from .plotting import interval_caption, plot_rates, rate_axis, rate_floor
+
+    intervals = [r.interval for r in results]
+    labels = [r.method + (f"\nH={r.horizon}" if r.horizon is not None else "") for r in results]
+    fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(results)), 4))
+    floor = rate_floor(intervals)
+    plot_rates(ax, range(len(results)), intervals, floor, fmt="o", color="C0")
+    for i, r in enumerate(intervals):
+        text = f"{r.rate:.4f}" if r.rate > 0 else f"0 (upper end {r.high:.4f})"
+        ax.annotate(text, (i, max(r.rate, floor)), xytext=(6, 0), textcoords="offset points", fontsize=7, va="center")
+    ax.set_xticks(range(len(results)), labels, fontsize=8)
+    ax.set_xlim(-0.5, len(results) - 0.3)
+    rate_axis(ax, floor)
+    ax.set_title(title, fontsize=9)
+    fig.text(0.5, 0.01, interval_caption([len(r.rates) for r in results], CONFIDENCE), ha="center", va="bottom",
+             fontsize=7, wrap=True)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     save_figure(fig, path)
 
 
@@ -203,14 +251,15 @@ def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[in
     for method in methods:
         for h in ([None] if method in ("random", "ppo") else horizons):
             policy = make_policy(method, preset, h or 1, seed=seed, ball_policy=ball_policy, **policy_options)
-            bar = _progress_bar(episodes, f"{method} H={h or '-'}") if progress else None
+            bar = _progress_bar(episodes * MAX_EPISODE_STEPS, f"{method} H={h or '-'}") if progress else None
             res = run_episodes(policy, preset, episodes, seed, batch=batch, ball_policy=ball_policy, record=gifs,
                                method=method, horizon=h, progress=bar.update if bar else None)
             if bar:
                 bar.close()
             if log is not None:
                 r = res.row
-                log(f"{method:8s} H={h if h else '-':>3} collision rate {r['collision_rate']:.4f} +- {r['se']:.4f} "
+                log(f"{method:8s} H={h if h else '-':>3} collision rate {r['collision_rate']:.4f} "
+                    f"[{r['ci_low']:.4f}, {r['ci_high']:.4f}] "
                     f"latency {r['latency_median_ms']:.1f} ms (p95 {r['latency_p95_ms']:.1f}), "
                     f"{r['decisions_per_s']:.0f} decisions/s with K={r['batch']}")
             results.append(res)
@@ -220,4 +269,6 @@ def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[in
 def _progress_bar(total: int, desc: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="episode", leave=False)
+    """Env steps of all episodes (episodes run in lockstep, so an episode count would sit at 0 until
+    the whole batch ends)."""
+    return tqdm(total=total, desc=desc, unit="step", leave=False)
