@@ -1,6 +1,7 @@
 """`gnn-agent compare` end to end, on tiny budgets."""
 
 import dataclasses
+import json
 
 from gnn_agent import compare
 from gnn_agent.cli import main
@@ -17,20 +18,58 @@ def test_compare_quick_writes_a_report_listing_every_method(tmp_path, monkeypatc
     for method, samples in (("random", "0"), ("gt-mpc", "0"), ("gnn-mpc", "500"), ("ppo", "256")):
         assert f"| avoid-discrete | {method} | {samples} |" in report, method
     assert "Sample efficiency" in report and "- avoid-discrete: " in report
+    assert "| 95% interval |" in report and "Collision ratios against PPO" in report
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert all(len(r["rates"]) == TINY.episodes for r in rows)  # the intervals can be recomputed from rows.json
     assert (tmp_path / "comparison.png").is_file()
     assert (tmp_path / "avoid-discrete-gnn-mpc-500.gif").is_file()
     assert f"report: {tmp_path / 'report.md'}" in capsys.readouterr().out
 
 
+def _row(method, samples, contact_steps, episodes=100):
+    """A row whose contacts are spread evenly over its episodes (one per episode, then the rest)."""
+    per = [contact_steps // episodes + (e < contact_steps % episodes) for e in range(episodes)]
+    rates = [k / 100 for k in per]
+    return compare.Row("p", method, samples, sum(rates) / episodes, 0.0, 0, rates, episodes)
+
+
 def test_efficiency_ratio():
-    rows = [compare.Row("p", "gnn-mpc", 100_000, 0.01, 0.0, 0), compare.Row("p", "ppo", 20_000, 0.2, 0.0, 0),
-            compare.Row("p", "ppo", 300_000, 0.009, 0.0, 0), compare.Row("p", "ppo", 1_000_000, 0.005, 0.0, 0)]
-    assert compare.efficiency(rows, "p") == "PPO needed 300,000 samples to match GNN-MPC@100,000: 3.0x"
-    rows = rows[:2]
-    assert compare.efficiency(rows, "p").endswith("within 20,000 samples; GNN-MPC@100,000 (0.0100) already "
-                                                  "beats PPO@20,000 (0.2000): ratio > 0.2x")
-    rows += [compare.Row("p", "gnn-mpc", 10_000, 0.05, 0.0, 0), compare.Row("p", "gnn-mpc", 1_000, 0.3, 0.0, 0)]
-    assert compare.efficiency(rows, "p").endswith("GNN-MPC@10,000 (0.0500) already beats PPO@20,000 (0.2000): ratio > 2.0x")
+    gnn, ppo_small = _row("gnn-mpc", 100_000, 100), _row("ppo", 20_000, 2000)
+    rows = [gnn, ppo_small, _row("ppo", 300_000, 90), _row("ppo", 1_000_000, 50)]
+    assert compare.efficiency(rows, "p") == ("PPO needed 300,000 samples to match GNN-MPC@100,000 (0.0090 [0.0072, "
+                                             "0.0111] vs 0.0100 [0.0081, 0.0121]): 3.0x")
+    # the budget before the match is not resolvably worse: the claim says so
+    rows.insert(2, _row("ppo", 100_000, 130))
+    assert compare.efficiency(rows, "p").endswith("3.0x; not resolved: PPO@100,000 (0.0130 [0.0109, 0.0154]) overlaps "
+                                                  "GNN-MPC@100,000 at 95%, so fewer PPO samples may match it")
+    rows = [gnn, ppo_small]
+    assert compare.efficiency(rows, "p").endswith("within 20,000 samples; GNN-MPC@100,000 (0.0100 [0.0081, 0.0121]) "
+                                                  "already beats PPO@20,000 (0.2000 [0.1922, 0.2080]): ratio > 0.2x")
+    rows += [_row("gnn-mpc", 10_000, 500), _row("gnn-mpc", 1_000, 3000)]
+    assert compare.efficiency(rows, "p").endswith("GNN-MPC@10,000 (0.0500 [0.0458, 0.0545]) already beats "
+                                                  "PPO@20,000 (0.2000 [0.1922, 0.2080]): ratio > 2.0x")
+    # ten episodes: GNN-MPC at 0 and PPO at 1 contact in 1000 steps are not told apart
+    rows = [_row("gnn-mpc", 30_000, 0, 10), _row("ppo", 30_000, 1, 10)]
+    assert compare.efficiency(rows, "p").endswith("not resolved: no GNN-MPC row's 95% interval lies below "
+                                                  "PPO@30,000's (0.0010 [0.0000, 0.0056])")
+
+
+def test_collision_claims_are_resolved_or_say_not():
+    rows = [_row("ppo", 1_000_000, 100), _row("gnn-mpc", 10_000, 4), _row("gnn-mpc", 30_000, 80),
+            _row("gt-mpc", 0, 0)]
+    claims = compare.collision_claims(rows, "p")
+    assert claims[0].startswith("gnn-mpc@10,000 vs ppo@1,000,000: 25.0x fewer collisions (at least")
+    assert claims[1].startswith("gnn-mpc@30,000 vs ppo@1,000,000: not resolved: the 95% intervals overlap")
+    assert claims[2].startswith("gt-mpc vs ppo@1,000,000: ratio not resolved (a rate is 0")
+
+
+def test_report_of_rows_stored_without_their_episodes_says_so(tmp_path):
+    rows = [compare.Row("p", "ppo", 1_000, 0.0101, 0.0012, 0), compare.Row("p", "gnn-mpc", 1_000, 0.0004, 0.0002, 0)]
+    report = compare.write_compare_report(rows, tmp_path, compare.FULL, 1.0).read_text()
+    assert "| p | ppo | 1,000 | 0.0101 | [0.0077, 0.0125] * | 0.0012 | 100 |" in report  # FULL: 100 episodes
+    assert "| p | gnn-mpc | 1,000 | 0.0004 | [0.0000, 0.0010] * |" in report  # widened to 4/10000's exact interval
+    assert "the interval is the mean +- 1.96 s.e., widened" in report
+    assert (tmp_path / "comparison.png").is_file()
 
 
 def test_compare_continues_after_an_interruption(tmp_path, monkeypatch):

@@ -10,6 +10,7 @@ evaluated on the same seeded episodes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -17,9 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from billiards_env import MAX_EPISODE_STEPS
+from billiards_env.stats import CONFIDENCE, RateInterval, rate_interval, ratio_claim, separated, summary_interval
 
 from .storage import atomic_write, save_figure, write_gif, write_json
 
@@ -62,6 +62,27 @@ class Row:
     rate: float
     se: float
     seconds: float
+    #: each evaluation episode's collision rate (empty in rows.json files written before they were kept)
+    rates: list[float] = dataclasses.field(default_factory=list)
+
+    #: evaluation episodes (0: not stored, as in older rows.json files; the report takes the plan's)
+    episodes: int = 0
+
+    @functools.cached_property
+    def interval(self) -> RateInterval:
+        """The rate's 95% interval (:func:`billiards_env.stats.rate_interval`); for a row stored without
+        its episodes, :func:`billiards_env.stats.summary_interval` (``measured`` is then False)."""
+        if self.rates:
+            return rate_interval(self.rates, MAX_EPISODE_STEPS)
+        return summary_interval(self.rate, self.se, self.episodes, MAX_EPISODE_STEPS)
+
+    @property
+    def measured(self) -> bool:
+        return bool(self.rates)
+
+    @property
+    def name(self) -> str:
+        return f"{self.method}@{self.samples:,}" if self.method in ("ppo", "gnn-mpc") else self.method
 
 
 def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
@@ -77,6 +98,7 @@ def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
 
 def _save_rows(path: Path, mode: dict, rows: list[Row], elapsed: float) -> None:
     write_json(path, {"mode": mode, "elapsed_s": elapsed, "rows": [dataclasses.asdict(r) for r in rows]})
+    # (asdict leaves out the cached interval: rows.json keeps only what was measured)
 
 
 class _Comparison:
@@ -100,16 +122,16 @@ class _Comparison:
     def record(self, preset: str, method: str, samples: int, policy, seconds_before: float, t0: float) -> None:
         from . import evaluation
 
+        label = f"{method}, {samples:,} samples" if method in ("ppo", "gnn-mpc") else method
         res = evaluation.run_episodes(policy, preset, self.plan.episodes, evaluation.EVAL_SEED_OFFSET + self.seed,
-                                      batch=10,
-                                      record=True)
+                                      batch=10, record=True, label=label)
         r = Row(preset, method, samples, float(res.rates.mean()),
-                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), seconds_before + time.perf_counter() - t0)
+                float(res.rates.std(ddof=1) / math.sqrt(len(res.rates))), seconds_before + time.perf_counter() - t0,
+                [float(x) for x in res.rates], len(res.rates))
         self.rows.append(r)
         _save_rows(self.rows_path, self.mode, self.rows, time.perf_counter() - self.t_all)
         write_gif(self.out / f"{preset}-{method}-{samples}.gif", res.frames)
-        self.log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.rate:.4f} +- {r.se:.4f} "
-                 f"({r.seconds:.0f} s)")
+        self.log(f"{preset:17s} {method:8s} samples {samples:>9,d}  collision rate {r.interval} ({r.seconds:.0f} s)")
 
     def baselines(self, preset: str) -> None:
         """Random actions and GT-MPC: no samples."""
@@ -194,20 +216,48 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
 
 
 def efficiency(rows: list[Row], preset: str) -> str:
+    """The sample-efficiency claim of a preset: how many PPO samples match GNN-MPC at its largest
+    dataset, or by how much GNN-MPC beats PPO's largest budget. A claim that rests on a difference
+    says "not resolved" where the two rates' intervals overlap."""
     gnn = [r for r in rows if r.preset == preset and r.method == "gnn-mpc"]
     ppo = sorted((r for r in rows if r.preset == preset and r.method == "ppo"), key=lambda r: r.samples)
     if not gnn or not ppo:
         return "n/a"
     ref = max(gnn, key=lambda r: r.samples)
-    match = next((r for r in ppo if r.rate <= ref.rate), None)
-    if match is None:
-        # the smallest dataset whose GNN-MPC already beats PPO's largest budget bounds the ratio
-        last = ppo[-1]
-        beat = min((r for r in gnn if r.rate < last.rate), key=lambda r: r.samples)
-        return (f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.rate:.4f}) within {last.samples:,} samples; "
-                f"GNN-MPC@{beat.samples:,} ({beat.rate:.4f}) already beats PPO@{last.samples:,} ({last.rate:.4f}): "
-                f"ratio > {last.samples / beat.samples:.1f}x")
-    return f"PPO needed {match.samples:,} samples to match GNN-MPC@{ref.samples:,}: {match.samples / ref.samples:.1f}x"
+    match = next((i for i, r in enumerate(ppo) if r.rate <= ref.rate), None)
+    if match is not None:
+        found = ppo[match]
+        text = (f"PPO needed {found.samples:,} samples to match GNN-MPC@{ref.samples:,} ({found.interval} vs "
+                f"{ref.interval}): {found.samples / ref.samples:.1f}x")
+        if match == 0:
+            return text + f" (at most: {found.samples:,} is PPO's smallest budget)"
+        before = ppo[match - 1]
+        if separated(before.interval, ref.interval) and before.rate > ref.rate:
+            return text
+        return (text + f"; not resolved: PPO@{before.samples:,} ({before.interval}) overlaps GNN-MPC@{ref.samples:,} "
+                "at 95%, so fewer PPO samples may match it")
+    last = ppo[-1]
+    text = f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.interval}) within {last.samples:,} samples; "
+    # the smallest dataset whose GNN-MPC resolvably beats PPO's largest budget bounds the ratio
+    beat = [r for r in gnn if r.rate < last.rate and separated(r.interval, last.interval)]
+    if not beat:
+        return text + (f"not resolved: no GNN-MPC row's 95% interval lies below PPO@{last.samples:,}'s "
+                       f"({last.interval})")
+    first = min(beat, key=lambda r: r.samples)
+    return (text + f"GNN-MPC@{first.samples:,} ({first.interval}) already beats PPO@{last.samples:,} "
+            f"({last.interval}): ratio > {last.samples / first.samples:.1f}x")
+
+
+def collision_claims(rows: list[Row], preset: str) -> list[str]:
+    """How many times fewer collisions GNN-MPC (each dataset) and GT-MPC have than PPO at its largest
+    budget, each resolved or not (:func:`billiards_env.stats.ratio_claim`)."""
+    ppo = [r for r in rows if r.preset == preset and r.method == "ppo"]
+    if not ppo:
+        return []
+    last = max(ppo, key=lambda r: r.samples)
+    others = sorted((r for r in rows if r.preset == preset and r.method in ("gnn-mpc", "gt-mpc")),
+                    key=lambda r: (r.method, r.samples))
+    return [f"{r.name} vs {last.name}: {ratio_claim(last.interval, r.interval)}" for r in others]
 
 
 def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float) -> Path:
@@ -216,32 +266,61 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plotting import interval_caption, plot_rates, rate_axis, rate_floor
+
+    for r in rows:  # rows of an older rows.json: their episode count is the plan's
+        if not r.episodes:
+            r.episodes = len(r.rates) or plan.episodes
     presets = sorted({r.preset for r in rows})
-    fig, axes = plt.subplots(1, len(presets), figsize=(6 * len(presets), 4), squeeze=False)
+    estimated = any(not r.measured for r in rows)
+    fig, axes = plt.subplots(1, len(presets), figsize=(6.5 * len(presets), 4.6), squeeze=False)
     lines = ["# PPO vs MPC: collision rate against environment samples", "",
              f"Mode: {plan.name}; total wall time {seconds / 60:.1f} min on this machine. "
-             f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact, mean and standard error "
-             "over the same seeded evaluation episodes for every method. Samples: environment steps used to train "
+             f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact, mean over "
+             f"the same seeded evaluation episodes for every method, with its {CONFIDENCE:.0%} interval: a bootstrap "
+             "over the episodes, widened to contain the exact Clopper-Pearson interval on the count of contact steps "
+             "(docs/design.md section 9), and the standard error. Samples: environment steps used to train "
              "(PPO) or in the GNN's dataset (GNN-MPC); random and GT-MPC use none.", "",
-             "| preset | method | samples | collision rate | s.e. | wall time (s) |", "|---|---|---|---|---|---|"]
+             f"| preset | method | samples | collision rate | {CONFIDENCE:.0%} interval | s.e. | episodes | "
+             "wall time (s) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r.preset} | {r.method} | {r.samples:,} | {r.rate:.4f} | {r.se:.4f} | {r.seconds:.0f} |")
+        ci = r.interval
+        mark = "" if r.measured else " *"
+        lines.append(f"| {r.preset} | {r.method} | {r.samples:,} | {r.rate:.4f} | [{ci.low:.4f}, {ci.high:.4f}]{mark} "
+                     f"| {r.se:.4f} | {r.episodes} | {r.seconds:.0f} |")
+    if estimated:
+        lines += ["", "\\* stored without its per-episode rates (an older rows.json): the interval is the mean "
+                  "+- 1.96 s.e., widened to the exact binomial interval on the count of contact steps."]
     lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset):", ""]
+    claims = []
+    floor = rate_floor([r.interval for r in rows])
     for ax, preset in zip(axes[0], presets):
         lines.append(f"- {preset}: {efficiency(rows, preset)}")
-        for method, style in (("ppo", "o-"), ("gnn-mpc", "s-")):
-            pts = sorted((r.samples, r.rate, r.se) for r in rows if r.preset == preset and r.method == method)
+        claims += [f"- {preset}, {c}" for c in collision_claims(rows, preset)]
+        for method, fmt, color in (("ppo", "o-", "C0"), ("gnn-mpc", "s-", "C1")):
+            pts = sorted((r for r in rows if r.preset == preset and r.method == method), key=lambda r: r.samples)
             if pts:
-                x, y, e = map(np.array, zip(*pts))
-                ax.errorbar(x, y, yerr=e, fmt=style, label=method, capsize=3)
-        for method, style in (("random", "--"), ("gt-mpc", ":")):
+                plot_rates(ax, [r.samples for r in pts], [r.interval for r in pts], floor, fmt=fmt, color=color,
+                           label=method)
+        for method, style, color in (("random", "--", "gray"), ("gt-mpc", ":", "k")):
             for r in rows:
                 if r.preset == preset and r.method == method:
-                    ax.axhline(r.rate, linestyle=style, color="gray", label=f"{method} ({r.rate:.3f})")
-        ax.set(xscale="log", xlabel="environment samples", ylabel="collision rate", title=preset)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
+                    ci = r.interval
+                    ax.axhspan(max(ci.low, floor), max(ci.high, floor), color=color, alpha=0.12, lw=0)
+                    ax.axhline(max(r.rate, floor), linestyle=style, color=color,
+                               label=f"{method}: {r.rate:.4f} [{ci.low:.4f}, {ci.high:.4f}]")
+        ax.set(xscale="log", xlabel="environment samples (log scale)", title=preset)
+        rate_axis(ax, floor)
+        ax.grid(axis="x", alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right", framealpha=0.9)
+    fig.text(0.5, 0.01, interval_caption([r.episodes for r in rows], CONFIDENCE)
+             + " Bands: the intervals of random and GT-MPC."
+             + (" Rows stored without their episodes: mean +- 1.96 s.e., widened likewise." if estimated else ""),
+             ha="center", va="bottom", fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     save_figure(fig, out / "comparison.png")
+    if claims:
+        lines += ["", "Collision ratios against PPO at its largest budget (a ratio is resolved only where the two "
+                  f"{CONFIDENCE:.0%} intervals are disjoint and neither rate is 0):", "", *claims]
     lines += ["", "Plot: `comparison.png`; one GIF per method and budget: `PRESET-METHOD-SAMPLES.gif`.", ""]
     return atomic_write(out / "report.md", "\n".join(lines))
