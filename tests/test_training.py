@@ -10,7 +10,7 @@ from gnn_helpers import random_states, small_net, tiny_dataset
 from billiards_env import datasets, get_config
 from gnn_agent import SimulatorModel, load_model
 from gnn_agent.models import one_hot
-from gnn_agent.training import TrainConfig, Windows, constant_velocity, evaluate, train
+from gnn_agent.training import TrainConfig, Windows, constant_velocity, evaluate, train, trainer
 from gnn_agent.training.checkpoint import load_network
 
 
@@ -184,3 +184,44 @@ def test_a_loss_that_is_not_finite_stops_the_run_with_a_clear_error(tiny_data, t
 def test_train_config_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=field if field != "device" else "cpu, cuda"):
         TrainConfig(**{field: value}).validate()
+
+
+def _metrics_rows(epochs, loss, auc):
+    return [{"epoch": str(e), "split": split, "loss": str(loss(e)), "rmse_1": str(0.3 / e), "rmse_10": str(2 / e**0.3),
+             "cv_rmse_1": "0.43", "cv_rmse_10": "2.73", "coll_auc": str(auc(e))}
+            for e in range(1, epochs + 1) for split in ("train", "test")]
+
+
+def _tick_labels(ax, axis):
+    lo, hi = (ax.get_ylim() if axis == "y" else ax.get_xlim())
+    ticks = ax.get_yticks() if axis == "y" else ax.get_xticks()
+    return [t for t in ticks if lo <= t <= hi]
+
+
+@pytest.mark.parametrize("epochs", [3, 40])
+def test_curves_have_integer_epochs_readable_axes_and_the_baseline(epochs):
+    import matplotlib.pyplot as plt
+
+    # a loss within less than a decade (log ticks would label one or two values) and a flat AUC near 1
+    fig = trainer.curves_figure(_metrics_rows(epochs, lambda e: 0.08 - 0.001 * e, lambda e: 0.996 + 0.001 * (e > 1)))
+    loss, rmse, auc = fig.axes
+    fig.canvas.draw()
+    for ax in fig.axes:
+        assert all(float(t).is_integer() for t in _tick_labels(ax, "x"))
+    assert len(_tick_labels(loss, "y")) >= 3
+    labels = [line.get_label() for line in rmse.get_lines()]
+    assert "constant velocity 10-step (test)" in labels and "constant velocity 1-step (test)" in labels
+    lo, hi = auc.get_ylim()
+    assert hi >= 1.0 and hi - lo >= trainer.AUC_AXIS_SPAN
+    assert any("test AUC 0.9970" in t.get_text() for t in auc.texts)
+    plt.close(fig)
+
+
+def test_curves_use_a_log_axis_with_labels_over_decades():
+    import matplotlib.pyplot as plt
+
+    fig = trainer.curves_figure(_metrics_rows(40, lambda e: 2.0 * e**-1.5, lambda e: 0.9))
+    loss = fig.axes[0]
+    fig.canvas.draw()
+    assert loss.get_yscale() == "log" and len(_tick_labels(loss, "y")) >= 5
+    plt.close(fig)

@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from billiards_env import datasets
-from billiards_env.render import draw
+from billiards_env.render import video_frames
 
-from ..models.gnn import MAX_HIDDEN, GNNConfig, InteractionNetwork, contact_bce
+from ..models.gnn import MAX_HIDDEN, GNNConfig, InteractionNetwork, contact_bce, contact_probability
 from ..options import (
     DEVICE_PATTERN,
     device,
@@ -368,43 +368,99 @@ def _progress_bar(total: int, initial: int):
     return tqdm(total=total, initial=initial, desc="training", unit="step")
 
 
+def _value_axis(ax, values: list[float]) -> None:
+    """A log y axis with 1-2-5 tick labels where ``values`` span a decade or more, else a linear one
+    (a log axis over less than a decade gets one or two tick labels)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
+
+    positive = [v for v in values if v > 0 and math.isfinite(v)]
+    if positive and max(positive) / min(positive) >= 10:
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+    else:
+        ax.yaxis.set_major_locator(MaxNLocator(6))
+
+
+#: the contact-head AUC axis spans at least this much below 1, so that a flat 0.996-0.997 is drawn flat
+AUC_AXIS_SPAN = 0.1
+
+
 def plot_curves(csv_path: Path, png_path: Path) -> None:
+    """curves.png from metrics.csv (nothing for an empty one): see :func:`curves_figure`."""
+    with open(csv_path) as f:
+        rows = list(csv.DictReader(f))
+    if rows:
+        save_figure(curves_figure(rows), png_path)
+
+
+def curves_figure(rows: list[dict[str, str]]):
+    """The loss, the position RMSE against the constant-velocity baseline (measured on the same
+    test windows), and the contact head's AUC, per epoch, from metrics.csv's rows."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for split in ("train", "test"):
+    def column(r: list[dict], key: str) -> list[float]:
+        return [float(x[key]) if x.get(key) else float("nan") for x in r]
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    losses, rmses, aucs = [], [], []
+    for split, color in (("train", "C0"), ("test", "C1")):
         r = [x for x in rows if x["split"] == split]
+        if not r:
+            continue
         ep = [int(x["epoch"]) for x in r]
-        axes[0].plot(ep, [float(x["loss"]) for x in r], label=split)
-        axes[1].plot(ep, [float(x["rmse_1"]) for x in r], label=f"{split} 1-step")
-        if r and r[0]["rmse_10"]:
-            axes[1].plot(ep, [float(x["rmse_10"]) for x in r], "--", label=f"{split} 10-step")
-        axes[2].plot(ep, [float(x["coll_auc"]) for x in r], label=split)
-    axes[0].set(title="loss", xlabel="epoch", yscale="log")
-    axes[1].set(title="position RMSE (box units)", xlabel="epoch", yscale="log")
-    axes[2].set(title="contact-head AUC", xlabel="epoch")
+        losses += column(r, "loss")
+        axes[0].plot(ep, column(r, "loss"), "o-", ms=3, color=color, label=split)
+        axes[1].plot(ep, column(r, "rmse_1"), "o-", ms=3, color=color, label=f"{split} 1-step")
+        rmses += column(r, "rmse_1")
+        if r[0].get("rmse_10"):
+            axes[1].plot(ep, column(r, "rmse_10"), "s--", ms=3, color=color, label=f"{split} 10-step")
+            rmses += column(r, "rmse_10")
+        aucs += column(r, "coll_auc")
+        axes[2].plot(ep, column(r, "coll_auc"), "o-", ms=3, color=color, label=split)
+        if split == "test":  # the baseline on the test windows (the same windows every epoch)
+            for key, style in (("cv_rmse_1", ":"), ("cv_rmse_10", "-.")):
+                if r[-1].get(key):
+                    axes[1].plot(ep, column(r, key), style, color="gray",
+                                 label=f"constant velocity {key.rsplit('_', 1)[1]}-step (test)")
+                    rmses += column(r, key)
+            last = r[-1]
+            axes[2].annotate(f"test AUC {float(last['coll_auc']):.4f} (epoch {last['epoch']})",
+                             (0.98, 0.04), xycoords="axes fraction", ha="right", fontsize=9)
+    axes[0].set(title="loss", xlabel="epoch")
+    _value_axis(axes[0], losses)
+    axes[1].set(title="position RMSE (box units)", xlabel="epoch")
+    _value_axis(axes[1], rmses)
+    finite = [a for a in aucs if math.isfinite(a)]
+    low = min([*finite, 1.0])
+    axes[2].set(title="contact-head AUC", xlabel="epoch",
+                ylim=(max(0.0, min(low - 0.01, 1.0 - AUC_AXIS_SPAN)), 1.0 + AUC_AXIS_SPAN / 50))
     for ax in axes:
-        ax.legend()
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    save_figure(fig, png_path)
+    return fig
 
 
 def write_rollout_gif(net: InteractionNetwork, windows: Windows, index: int, path: Path, steps: int = 50,
-                      size: int = 96) -> None:
-    """Real (left) against predicted (right) rollout of one test sequence."""
+                      size: int = 144) -> None:
+    """Real (left) against predicted (right) rollout of one test sequence: video frames with the
+    recorded contacts on the left and the predicted ones (probability > 0.5) on the right."""
     steps = min(steps, windows.length)
     s0 = windows.seq[index : index + 1, 0]
-    pred, _ = rollout(net, s0, windows.actions[index : index + 1, :steps])
+    pred, log_nc = rollout(net, s0, windows.actions[index : index + 1, :steps])
     cfg = windows.config
-    real = draw(windows.seq[index, : steps + 1, :, :2].numpy(), cfg.radius, cfg.size, size)
-    fake = draw(torch.cat([s0, pred[0]]).numpy()[:, :, :2], cfg.radius, cfg.size, size)
-    sep = np.full((steps + 1, size, 2, 3), 128, np.uint8)
+    real_contacts = np.concatenate([[False], windows.contacts[index, :steps].reshape(-1).numpy() > 0.5])
+    pred_contacts = np.concatenate([[False], contact_probability(log_nc[0]).reshape(-1).numpy() > 0.5])
+    real = video_frames(windows.seq[index, : steps + 1, :, :2].numpy(), cfg.radius, cfg.size, size, label="real",
+                        contacts=real_contacts, total_steps=steps)
+    fake = video_frames(torch.cat([s0, pred[0]]).numpy()[:, :, :2], cfg.radius, cfg.size, size,
+                        label="GNN prediction", contacts=pred_contacts, total_steps=steps)
+    sep = np.zeros((steps + 1, real.shape[1], 4, 3), np.uint8)
     write_gif(path, np.concatenate([real, sep, fake], axis=2), fps=10)
