@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import MAX_EPISODE_STEPS, __version__
+from .arguments import ArgumentParser
 from .arguments import fps as _fps
 from .arguments import nonnegative_int as _nonnegative_int
 from .arguments import positive_int as _positive_int
@@ -170,52 +171,57 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="billiards-env", description="pymunk billiards world for RL")
+    parser = ArgumentParser(prog="billiards-env", description="pymunk billiards world for RL")
     parser.add_argument("--version", action="version", version=f"billiards-env {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="run scripted and random ego policies, print collision rates, save a GIF")
-    demo.add_argument("--presets", nargs="+", default=["avoid-discrete", "avoid-continuous"], choices=sorted(PRESETS))
-    demo.add_argument("--policies", nargs="+", default=["random", "passive", "monte-carlo"], choices=sorted(EGO_POLICIES))
-    demo.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
-    demo.add_argument("--episodes", type=_positive_int, default=20)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", default="reports/env-demo")
-    demo.add_argument("-q", "--quiet", action="store_true")
+    demo.add_argument("--presets", nargs="+", default=["avoid-discrete", "avoid-continuous"], choices=sorted(PRESETS),
+                      help="env presets to run (the GIF shows the first)")
+    demo.add_argument("--policies", nargs="+", default=["random", "passive", "monte-carlo"], choices=sorted(EGO_POLICIES),
+                      help="scripted ego policies to measure (the GIF shows the first)")
+    demo.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES), help="script of the other balls")
+    demo.add_argument("--episodes", type=_positive_int, default=20, help="100-step episodes per preset and policy")
+    demo.add_argument("--seed", type=int, default=0, help="episode e uses reset(seed=seed+e)")
+    demo.add_argument("--out", default="reports/env-demo", help="report directory (report.md, episode.gif)")
+    demo.add_argument("-q", "--quiet", action="store_true", help="print only the report's path")
     demo.set_defaults(func=cmd_demo)
 
     gen = sub.add_parser("generate", help="generate train/test datasets (compressed .npz) for world models")
-    gen.add_argument("--preset", default="avoid-discrete", choices=sorted(PRESETS))
+    gen.add_argument("--preset", default="avoid-discrete", choices=sorted(PRESETS), help="env preset")
     gen.add_argument("--policy", choices=sorted(EGO_POLICIES),
                      help="ego policy (default: monte-carlo for discrete, random for continuous presets)")
-    gen.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
+    gen.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES), help="script of the other balls")
     gen.add_argument("--contact-rule", default=BilliardsConfig.contact_rule, choices=CONTACT_RULES,
-                     help="ego contact rule: stove (the paper's, v0 envs) or elastic (v1 envs) (default %(default)s)")
-    gen.add_argument("--train", type=_nonnegative_int, default=1000, help="train sequences (default 1000)")
-    gen.add_argument("--test", type=_nonnegative_int, default=300, help="test sequences (default 300)")
-    gen.add_argument("--length", type=_positive_int, default=100, help="steps per sequence (default 100)")
-    gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1))
+                     help="ego contact rule: stove (the paper's, v0 envs) or elastic (v1 envs)")
+    gen.add_argument("--train", type=_nonnegative_int, default=1000, help="train sequences")
+    gen.add_argument("--test", type=_nonnegative_int, default=300, help="test sequences")
+    gen.add_argument("--length", type=_positive_int, default=100, help="steps per sequence")
+    gen.add_argument("--seed", type=int, default=0, help="sequence i of a split uses default_rng([seed, split, i])")
+    gen.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1),
+                     help="worker processes, at most the CPU count (default: 2, or 1 on one CPU)")
     gen.add_argument("--no-images", action="store_true", help="store states only")
-    gen.add_argument("--image-size", type=_positive_int, default=32)
+    gen.add_argument("--image-size", type=_positive_int, default=32, help="side of the stored images in pixels")
     gen.add_argument("--out", required=True, help="output directory (train.npz, test.npz)")
     gen.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(func=cmd_generate)
 
     info = sub.add_parser("info", help="summarize a dataset file")
-    info.add_argument("file")
+    info.add_argument("file", help="a .npz written by `billiards-env generate`")
     info.set_defaults(func=cmd_info)
 
     rec = sub.add_parser("record", help="write a GIF (or MP4) of a stored sequence or of a live episode")
     src = rec.add_mutually_exclusive_group()
-    src.add_argument("--data", help="dataset file to replay")
+    src.add_argument("--data", help="dataset file to replay (default: a live episode of --preset)")
     src.add_argument("--preset", default="avoid-discrete", choices=sorted(PRESETS), help="live episode preset")
     rec.add_argument("--index", type=int, default=0, help="sequence index in --data")
-    rec.add_argument("--policy", choices=sorted(EGO_POLICIES), help="ego policy of a live episode")
-    rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES))
-    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--policy", choices=sorted(EGO_POLICIES),
+                     help="ego policy of a live episode (default: as generate's --policy)")
+    rec.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES),
+                     help="script of the other balls in a live episode")
+    rec.add_argument("--seed", type=int, default=0, help="reset seed of a live episode")
     rec.add_argument("--size", type=_positive_int, default=VIDEO_SIZE, help="side of the box in pixels")
-    rec.add_argument("--fps", type=_fps, default=10, help="frames per second, in (0, 100] (default 10)")
+    rec.add_argument("--fps", type=_fps, default=10, help="frames per second, in (0, 100]")
     rec.add_argument("--out", required=True, help="output .gif or .mp4")
     rec.set_defaults(func=cmd_record)
     return parser

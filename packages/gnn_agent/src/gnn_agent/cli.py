@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from billiards_env import PRESETS, get_config
+from billiards_env.arguments import ArgumentParser
 from billiards_env.policies import BALL_POLICIES
 
 from . import PRETRAINED, __version__
@@ -140,10 +141,10 @@ def _episode_options(parser: argparse.ArgumentParser, out: str) -> None:
     from .evaluation import EPISODES
 
     parser.add_argument("--episodes", type=positive_int, default=EPISODES,
-                        help=f"episodes e = 0.. with reset(seed=seed+e) (default: {EPISODES})")
+                        help="episodes e = 0.. with reset(seed=seed+e)")
     parser.add_argument("--batch", type=positive_int, default=10, help="environments planned side by side (K)")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the episodes and the planners")
-    parser.add_argument("--out", default=out, help=f"report directory (default: {out})")
+    parser.add_argument("--out", default=out, help="report directory")
     parser.add_argument("--no-gifs", action="store_true", help="write no GIF of an episode per method")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars or per-method lines")
 
@@ -190,7 +191,7 @@ def _add_evaluate(sub) -> None:
     add_options(ev, CEMConfig, ("population", "elites", "iterations"))
     add_options(ev, MCTSConfig, ("expansions", "rollout_steps"))
     ev.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
-    ev.add_argument("--ppo-model", help="policy.json of a PPO run (for --policy ppo)")
+    ev.add_argument("--ppo-model", help="policy.json of a PPO run (needed by --policy ppo; default: none)")
     _episode_options(ev, "reports/evaluate")
     ev.set_defaults(func=cmd_evaluate)
 
@@ -233,7 +234,7 @@ def _add_compare(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gnn-agent", description="GNN world models and planners for billiards-env")
+    parser = ArgumentParser(prog="gnn-agent", description="GNN world models and planners for billiards-env")
     parser.add_argument("--version", action="version", version=f"gnn-agent {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_train, _add_models, _add_evaluate, _add_ppo, _add_compare):
