@@ -3,6 +3,8 @@
 import dataclasses
 import json
 
+import pytest
+
 from gnn_agent import compare
 from gnn_agent.cli import main
 
@@ -126,3 +128,14 @@ def test_plans_are_frozen_and_named():
     assert compare.QUICK.gnn_epoch_steps == 600 and compare.FULL.gnn_epoch_steps == 1000
     with pytest.raises(dataclasses.FrozenInstanceError):
         compare.QUICK.episodes = 1
+
+
+def test_plot_helpers_label_samples_and_put_the_floor_below_every_rate():
+    from billiards_env.stats import RateInterval
+    from gnn_agent.plotting import rate_floor, samples_label
+
+    assert [samples_label(v) for v in (500, 2000, 10_000, 30_000, 1_000_000, 12_345)] == [
+        "500", "2,000", "1e4", "3e4", "1e6", "12,345"]
+    rates = [RateInterval(0.0001, 2.5e-6, 0.00056, 100), RateInterval(0.0, 0.0, 0.0037, 10),
+             RateInterval(0.2, 0.18, 0.23, 100)]
+    assert rate_floor(rates) == pytest.approx(1e-5)  # below 0.0001 / 2, not stretched to the 2.5e-6 lower end

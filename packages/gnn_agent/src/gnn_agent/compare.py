@@ -266,14 +266,14 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plotting import interval_caption, plot_rates, rate_axis, rate_floor
+    from .plotting import interval_caption, plot_rates, rate_axis, rate_floor, samples_axis
 
     for r in rows:  # rows of an older rows.json: their episode count is the plan's
         if not r.episodes:
             r.episodes = len(r.rates) or plan.episodes
     presets = sorted({r.preset for r in rows})
     estimated = any(not r.measured for r in rows)
-    fig, axes = plt.subplots(1, len(presets), figsize=(6.5 * len(presets), 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(presets), figsize=(6.5 * len(presets), 5.4), squeeze=False)
     lines = ["# PPO vs MPC: collision rate against environment samples", "",
              f"Mode: {plan.name}; total wall time {seconds / 60:.1f} min on this machine. "
              f"Collision rate: fraction of the {MAX_EPISODE_STEPS} steps of an episode with an ego contact, mean over "
@@ -302,17 +302,18 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
             if pts:
                 plot_rates(ax, [r.samples for r in pts], [r.interval for r in pts], floor, fmt=fmt, color=color,
                            label=method)
-        for method, style, color in (("random", "--", "gray"), ("gt-mpc", ":", "k")):
+        for method, style, color in (("random", "--", "gray"), ("gt-mpc", ":", "C2")):
             for r in rows:
                 if r.preset == preset and r.method == method:
                     ci = r.interval
                     ax.axhspan(max(ci.low, floor), max(ci.high, floor), color=color, alpha=0.12, lw=0)
                     ax.axhline(max(r.rate, floor), linestyle=style, color=color,
                                label=f"{method}: {r.rate:.4f} [{ci.low:.4f}, {ci.high:.4f}]")
-        ax.set(xscale="log", xlabel="environment samples (log scale)", title=preset)
+        ax.set(xlabel="environment samples (log scale)", title=preset)
+        samples_axis(ax, [r.samples for r in rows if r.preset == preset])
         rate_axis(ax, floor)
         ax.grid(axis="x", alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right", framealpha=0.9)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.text(0.5, 0.01, interval_caption([r.episodes for r in rows], CONFIDENCE)
              + " Bands: the intervals of random and GT-MPC."
              + (" Rows stored without their episodes: mean +- 1.96 s.e., widened likewise." if estimated else ""),

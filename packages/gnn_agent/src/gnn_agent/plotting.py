@@ -57,3 +57,24 @@ def interval_caption(episodes: Sequence[int], confidence: float) -> str:
     n = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]} to {counts[-1]}"
     return (f"Error bars: {confidence:.0%} intervals over {n} episodes (bootstrap over episodes, widened to the exact "
             "binomial interval on the steps). Open marker on the bottom edge: a rate of 0.")
+
+
+def samples_label(value: float) -> str:
+    """10000 -> "1e4", 30000 -> "3e4", 2000 -> "2,000": a tick label for a sample count."""
+    value = int(value)
+    exponent = len(str(value)) - 1
+    mantissa, rest = divmod(value, 10**exponent)
+    return f"{mantissa}e{exponent}" if rest == 0 and exponent >= 4 else f"{value:,}"
+
+
+def samples_axis(ax, samples: Sequence[int]) -> None:
+    """A log x axis of sample counts ticked at the counts measured."""
+    from matplotlib.ticker import NullFormatter, NullLocator
+
+    ax.set_xscale("log")
+    ticks = sorted({s for s in samples if s > 0})
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xticks(ticks, [samples_label(t) for t in ticks])
+    if ticks:
+        ax.set_xlim(ticks[0] / 1.5, ticks[-1] * 1.5)
