@@ -5,7 +5,10 @@ from __future__ import annotations
 import importlib
 
 #: extra -> (module it provides, what needs it)
-EXTRAS = {"ppo": ("stable_baselines3", "the PPO baseline (`gnn-agent ppo`, `compare`, `evaluate --policy ppo`)")}
+EXTRAS = {
+    "ppo": ("stable_baselines3", "the PPO baseline (`gnn-agent ppo`, `compare`, `evaluate --policy ppo`)"),
+    "driving": ("highway_env", "the driving scenes (`gnn_agent.driving`, `python -m gnn_agent.driving`)"),
+}
 
 
 class MissingExtraError(ImportError):

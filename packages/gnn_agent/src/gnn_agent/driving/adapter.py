@@ -1,0 +1,123 @@
+"""highway-env scenes as the graph states the driving world model takes (docs/driving.md section 1).
+
+A state is highway-env's own Kinematics observation, unnormalized: ``(n, 7)`` rows
+``[presence, x, y, vx, vy, cos_h, sin_h]``, the ego first, in the env's convention
+(``absolute=False``): the ego row in road coordinates, every other row's position and
+velocity relative to the ego; rows of absent vehicles are zeros (presence 0). The
+vehicles are the ``n - 1`` nearest by lane distance within the env's perception
+distance, behind the ego too (``see_behind=True``: a tailgater is a collision risk).
+
+:func:`make_env` configures that observation, so a policy reads the env's observation
+as the model's state; :func:`road_rows` builds the same rows from the road's vehicles
+(and returns them, so the recorder can follow each vehicle over the next steps), and
+:func:`graph` turns rows into the model's frame: positions relative to the ego,
+absolute velocities and headings, a presence mask and the ego's road position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..extras import require
+
+#: the Kinematics features of a row, in order
+FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
+N_FEATURES = len(FEATURES)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A highway-env scene as the driving code uses it."""
+
+    name: str
+    env_id: str
+    #: nodes of the graph (the ego and up to nodes - 1 vehicles)
+    nodes: int
+    #: discrete meta-actions and the index of IDLE
+    actions: int
+    idle: int
+    #: road coordinates the model sees as node features (highway: y, the lane; the road is
+    #: the same along x) and their scale in metres
+    absolute_axes: tuple[int, ...]
+    absolute_scale: float
+    #: the env's own config keys that the driving code overrides (beside the observation)
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+
+SCENES = {
+    "highway": Scene("highway", "highway-fast-v0", nodes=10, actions=5, idle=1, absolute_axes=(1,),
+                     absolute_scale=4.0),
+    "intersection": Scene("intersection", "intersection-v0", nodes=10, actions=3, idle=1, absolute_axes=(0, 1),
+                          absolute_scale=50.0),
+}
+
+
+def scene(name: str | Scene) -> Scene:
+    if isinstance(name, Scene):
+        return name
+    if name not in SCENES:
+        raise ValueError(f"unknown driving scene {name!r}; available: {sorted(SCENES)}")
+    return SCENES[name]
+
+
+def kinematics_config(nodes: int) -> dict[str, Any]:
+    """highway-env's observation config whose rows are the model's states."""
+    return {"type": "Kinematics", "vehicles_count": nodes, "features": list(FEATURES), "absolute": False,
+            "normalize": False, "clip": False, "see_behind": True, "order": "sorted", "observe_intentions": False}
+
+
+def make_env(name: str | Scene, render_mode: str | None = None, **config: Any):
+    """``gym.make`` of the scene with the Kinematics rows as its observation (``config``
+    updates the env's config)."""
+    require("driving")
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the ids)
+
+    s = scene(name)
+    full = {"observation": kinematics_config(s.nodes), **dict(s.overrides), **config}
+    return gym.make(s.env_id, config=full, render_mode=render_mode)
+
+
+def vehicle_row(vehicle, origin=None) -> np.ndarray:
+    """One Kinematics row of a vehicle, relative to ``origin`` (a vehicle) in position and velocity."""
+    row = np.array([1.0, *vehicle.position, *vehicle.velocity, *vehicle.direction])
+    if origin is not None:
+        row[1:5] -= np.array([*origin.position, *origin.velocity])
+    return row
+
+
+def road_rows(env, nodes: int, vehicle=None) -> tuple[np.ndarray, list]:
+    """``(rows (nodes, 7), vehicles)``: the state of the scene around ``vehicle`` (default:
+    the env's ego) read from the road, and the vehicles of its rows (the ego first)."""
+    u = env.unwrapped
+    ego = vehicle if vehicle is not None else u.vehicle
+    near = u.road.close_objects_to(ego, u.PERCEPTION_DISTANCE, count=nodes - 1, see_behind=True, sort=True)
+    rows = np.zeros((nodes, N_FEATURES))
+    rows[0] = vehicle_row(ego)
+    for i, v in enumerate(near, start=1):
+        rows[i] = vehicle_row(v, ego)
+    return rows, [ego, *near]
+
+
+@dataclass
+class Graph:
+    """The model's view of rows: ``nodes`` (n, 6) = [x, y, vx, vy, cos_h, sin_h] with positions
+    relative to the ego and absolute velocities, ``mask`` (n,) presence, ``origin`` (2,) the ego's
+    road position."""
+
+    nodes: np.ndarray
+    mask: np.ndarray
+    origin: np.ndarray
+
+
+def graph(rows: np.ndarray) -> Graph:
+    """Rows (..., n, 7) -> :class:`Graph` (batched alike)."""
+    import torch
+
+    from .model import rows_to_frame
+
+    frame, mask, origin = rows_to_frame(torch.as_tensor(np.asarray(rows, dtype=np.float64)))
+    return Graph(frame.numpy(), mask.numpy(), origin.numpy())

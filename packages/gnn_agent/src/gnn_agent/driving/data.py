@@ -1,0 +1,131 @@
+"""Ground-truth transitions of a driving scene, as windows of K steps (docs/driving.md section 2).
+
+A window starts at a decision step t of an episode with the vehicles of the state
+at t (:func:`~gnn_agent.driving.adapter.road_rows`) and follows those same vehicles
+for K steps: ``rows`` (N, K+1, n, 7) in road coordinates (every row absolute, so
+each step's Kinematics rows are one subtraction away, :func:`kinematics_rows`),
+``actions`` (N, K) the ego's meta-actions, ``crash`` (N, K) whether the ego
+crashed during the step, ``valid`` (N, K) whether the step happened (an episode
+ends at a crash or at its time limit). A vehicle that leaves the road (the
+intersection removes those that have exited) has presence 0 from then on.
+
+Files: one compressed ``.npz`` (``allow_pickle=False``) with those four arrays and
+a JSON ``meta`` string, written atomically, as billiards-env's datasets.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .adapter import N_FEATURES, make_env, road_rows, scene, vehicle_row
+
+HORIZON = 5
+
+
+@dataclass
+class Windows:
+    rows: np.ndarray  # (N, K+1, n, 7) absolute rows
+    actions: np.ndarray  # (N, K) int
+    crash: np.ndarray  # (N, K) float
+    valid: np.ndarray  # (N, K) bool
+    meta: dict
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def subset(self, idx) -> Windows:
+        return Windows(self.rows[idx], self.actions[idx], self.crash[idx], self.valid[idx], self.meta)
+
+
+def kinematics_rows(absolute: np.ndarray) -> np.ndarray:
+    """Absolute rows (..., n, 7) -> highway-env's Kinematics rows (others relative to the ego)."""
+    rows = np.array(absolute, dtype=np.float64, copy=True)
+    rows[..., 1:, 1:5] -= absolute[..., :1, 1:5]
+    rows[..., 1:, :] *= rows[..., 1:, :1] > 0.5
+    return rows
+
+
+def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, int], int]:
+    """The data policy: per episode a stickiness q ~ U(0, 1); each step keeps the last action
+    with probability q, else draws one uniformly (random actions with runs, as STOVE's)."""
+    q = rng.random()
+
+    def act(t: int, last: int) -> int:
+        return last if t > 0 and rng.random() < q else int(rng.integers(n_actions))
+
+    return act
+
+
+def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
+           progress: Callable[[int], None] | None = None) -> Windows:
+    """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` env steps are
+    recorded; one window per step. ``policy(rows, rng) -> action`` overrides the data policy."""
+    s = scene(name)
+    env = make_env(s)
+    rng = np.random.default_rng(seed)
+    out_rows, out_act, out_crash, out_valid = [], [], [], []
+    done_steps, episode = 0, 0
+    while done_steps < transitions:
+        env.reset(seed=seed + episode)
+        episode += 1
+        u = env.unwrapped
+        act = sticky_random(s.actions, rng)
+        snaps, tracked, actions, crashes = [], [], [], []
+        last, finished = s.idle, False
+        while not finished and done_steps < transitions:
+            rows, vehicles = road_rows(env, s.nodes)
+            snaps.append({id(v): vehicle_row(v) for v in u.road.vehicles})
+            tracked.append(vehicles)
+            a = act(len(actions), last) if policy is None else int(policy(rows, rng))
+            _, _, terminated, truncated, info = env.step(a)
+            actions.append(a)
+            crashes.append(bool(info["crashed"]))
+            last, finished = a, terminated or truncated
+            done_steps += 1
+            if progress:
+                progress(1)
+        snaps.append({id(v): vehicle_row(v) for v in u.road.vehicles})
+        steps = len(actions)
+        for t in range(steps):
+            win = np.zeros((horizon + 1, s.nodes, N_FEATURES))
+            for k in range(min(horizon, steps - t) + 1):
+                snap = snaps[t + k]
+                for i, v in enumerate(tracked[t]):
+                    if id(v) in snap:
+                        win[k, i] = snap[id(v)]
+            n_valid = min(horizon, steps - t)
+            a = np.full(horizon, s.idle)
+            a[:n_valid] = actions[t:t + n_valid]
+            c = np.zeros(horizon)
+            c[:n_valid] = crashes[t:t + n_valid]
+            out_rows.append(win)
+            out_act.append(a)
+            out_crash.append(c)
+            out_valid.append(np.arange(horizon) < n_valid)
+    env.close()
+    meta = {"scene": s.name, "env_id": s.env_id, "nodes": s.nodes, "actions": s.actions, "seed": seed,
+            "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": "sticky-random"
+            if policy is None else getattr(policy, "__name__", "custom")}
+    return Windows(np.stack(out_rows).astype(np.float32), np.stack(out_act).astype(np.int64),
+                   np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta)
+
+
+def save(windows: Windows, path: str | os.PathLike) -> None:
+    import io
+
+    from ..storage import atomic_write
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, rows=windows.rows, actions=windows.actions, crash=windows.crash, valid=windows.valid,
+                        meta=np.array(json.dumps(windows.meta)))
+    atomic_write(path, buf.getvalue())
+
+
+def load(path: str | os.PathLike) -> Windows:
+    with np.load(path, allow_pickle=False) as f:
+        return Windows(f["rows"], f["actions"], f["crash"], f["valid"], json.loads(str(f["meta"])))

@@ -1,0 +1,249 @@
+"""A vehicle interaction network: the driving world model (docs/driving.md section 2).
+
+The same architecture as the billiards GNN (docs/design.md section 5) where the
+physics allows it: one round of messages, a factored first edge layer
+``W_r x_i + W_s x_j + W_e e_ij``, summed messages, a node MLP that corrects a
+physical prior (here constant velocity), and a contact head on the ego's edges
+combined by noisy-or into the step's collision probability. It is a separate
+module because the billiards network's priors do not hold on a road: no box and
+no walls to bounce off, no ego that stops at its first touch, no commanded
+velocity to start the ego from (a meta-action sets a controller's target, not a
+velocity), and vehicles come and go (a presence mask instead of a fixed set).
+
+States are highway-env's Kinematics rows (:mod:`gnn_agent.driving.adapter`); the
+network works in the ego's frame of the current step: positions relative to the
+ego, absolute velocities and headings, a presence mask, and the ego's road
+position (``origin``), of which only the axes the scene names enter as features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..planning.objective import ActionSpec
+
+#: per node: x, y, vx, vy, cos_h, sin_h (positions relative to the ego)
+FRAME = 6
+#: edge inputs: relative position and velocity, both also in the receiver's heading frame,
+#: distance now and after a step at constant velocity
+EDGE_FEATURES = 10
+FAR_LOGIT = -30.0
+FORMAT = "gnn-agent/driving-gnn/1"
+
+
+@dataclass
+class DrivingModelConfig:
+    scene: str
+    actions: int
+    absolute_axes: list[int]
+    absolute_scale: float
+    hidden: int = 64
+    dt: float = 1.0  # seconds per env step (policy_frequency 1 Hz in both scenes)
+    pos_scale: float = 20.0
+    vel_scale: float = 10.0
+    #: std of the 1-step residuals against constant velocity, rows ego / others, columns as FRAME
+    delta_std: list[list[float]] = field(default_factory=lambda: [[1.0] * FRAME, [1.0] * FRAME])
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DrivingModelConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(data, dict) or set(data) - names:
+            raise ValueError(f"not a driving model config: {data!r}")
+        return cls(**data)
+
+
+# ------------------------------------------------------------------ frames
+def rows_to_frame(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Kinematics rows (..., n, 7) -> frame (..., n, 6), presence mask (..., n) bool, origin (..., 2).
+
+    The ego's row is in road coordinates, the others relative to it in position and
+    velocity; the frame keeps positions relative (the ego at 0) and makes velocities absolute."""
+    mask = rows[..., 0] > 0.5
+    mask = torch.cat([torch.ones_like(mask[..., :1]), mask[..., 1:]], dim=-1)
+    ego = rows[..., :1, 1:]
+    pos = torch.cat([torch.zeros_like(ego[..., :2]), rows[..., 1:, 1:3]], dim=-2)
+    vel = torch.cat([ego[..., 2:4], rows[..., 1:, 3:5] + ego[..., 2:4]], dim=-2)
+    frame = torch.cat([pos, vel, rows[..., 5:7]], dim=-1) * mask[..., None]
+    return frame, mask, rows[..., 0, 1:3]
+
+
+def frame_to_rows(frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+    """The inverse of :func:`rows_to_frame` for a frame whose ego may have moved off 0 (a
+    predicted step): rows relative to the ego's new position."""
+    ego = frame[..., :1, :]
+    rel = torch.cat([frame[..., :4] - ego[..., :4], frame[..., 4:]], dim=-1)
+    ego_row = torch.cat([origin[..., None, :] + ego[..., :2], ego[..., 2:]], dim=-1)
+    body = torch.cat([ego_row, rel[..., 1:, :]], dim=-2) * mask[..., None]
+    return torch.cat([mask[..., None].to(frame.dtype), body], dim=-1)
+
+
+def constant_velocity(frame: torch.Tensor, dt: float) -> torch.Tensor:
+    return torch.cat([frame[..., :2] + dt * frame[..., 2:4], frame[..., 2:]], dim=-1)
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class VehicleGNN(nn.Module):
+    """:meth:`step` is one env step of every vehicle in the frame, and the ego's collision log-odds."""
+
+    def __init__(self, config: DrivingModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        h = config.hidden
+        self.node_in = node_in = 4 + 2 + config.actions + len(config.absolute_axes)
+        self.w_recv = nn.Linear(node_in, h)
+        self.w_send = nn.Linear(node_in, h, bias=False)
+        self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)
+        self.edge_mlp = _mlp([h, h, h])
+        self.node_mlp = _mlp([node_in + h, h, h, FRAME])
+        self.contact_mlp = _mlp([h, h, 1])
+        self.register_buffer("delta_std", torch.tensor(config.delta_std, dtype=torch.float32))
+
+    def node_std(self, n: int) -> torch.Tensor:
+        return torch.cat([self.delta_std[:1], self.delta_std[1:].expand(n - 1, FRAME)])
+
+    def node_features(self, frame, mask, origin, action) -> torch.Tensor:
+        cfg = self.config
+        b, n, _ = frame.shape
+        flags = torch.zeros(b, n, 2, dtype=frame.dtype, device=frame.device)
+        flags[:, 0, 0] = 1.0
+        flags[..., 1] = mask.to(frame.dtype)
+        act = torch.zeros(b, n, cfg.actions, dtype=frame.dtype, device=frame.device)
+        act[:, 0] = action
+        road = (frame[..., :2] + origin[:, None])[..., cfg.absolute_axes] / cfg.absolute_scale
+        x = torch.cat([frame[..., 2:4] / cfg.vel_scale, frame[..., 4:6], flags, act, road], dim=-1)
+        return x * mask[..., None]
+
+    def edge_features(self, frame: torch.Tensor) -> torch.Tensor:
+        """(B, n, n, EDGE_FEATURES): edge i <- j at [:, i, j]."""
+        cfg = self.config
+        rel_p = frame[:, None, :, :2] - frame[:, :, None, :2]
+        rel_v = frame[:, None, :, 2:4] - frame[:, :, None, 2:4]
+        c, s = frame[:, :, None, 4:5], frame[:, :, None, 5:6]  # the receiver's heading
+
+        def rotate(v):
+            return torch.cat([c * v[..., :1] + s * v[..., 1:], -s * v[..., :1] + c * v[..., 1:]], dim=-1)
+
+        dist = torch.sqrt((rel_p**2).sum(-1, keepdim=True) + 1e-6)
+        after = rel_p + cfg.dt * rel_v
+        dist1 = torch.sqrt((after**2).sum(-1, keepdim=True) + 1e-6)
+        return torch.cat([rel_p / cfg.pos_scale, rel_v / cfg.vel_scale, rotate(rel_p) / cfg.pos_scale,
+                          rotate(rel_v) / cfg.vel_scale, dist / cfg.pos_scale, dist1 / cfg.pos_scale], dim=-1)
+
+    def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
+             action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot -> the next frame in
+        the same coordinates (not re-centred on the ego) and log(1 - p_collision) (B,)."""
+        b, n, _ = frame.shape
+        x = self.node_features(frame, mask, origin, action)
+        e = self.edge_features(frame)
+        edge_mask = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=frame.device)
+        pre = self.w_recv(x)[:, :, None] + self.w_send(x)[:, None, :] + self.w_edge(e)
+        msg = self.edge_mlp(torch.relu(pre)) * edge_mask[..., None]  # (B, n, n, H), message j -> i
+        out = self.node_mlp(torch.cat([x, msg.sum(2)], dim=-1)) * self.node_std(n)
+        prior = constant_velocity(frame, self.config.dt)
+        nxt = prior + out
+        head = nxt[..., 4:6]
+        head = head / torch.sqrt((head**2).sum(-1, keepdim=True) + 1e-9)
+        nxt = torch.cat([nxt[..., :4], head], dim=-1) * mask[..., None]
+        logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)
+        logits = torch.where(edge_mask[:, 0, 1:], logits, torch.full_like(logits, FAR_LOGIT))
+        return nxt, torch.nn.functional.logsigmoid(-logits).sum(-1)
+
+
+def recentre(frame: torch.Tensor, origin: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Move the frame's origin to the ego's position."""
+    ego = frame[:, :1, :2]
+    pos = (frame[..., :2] - ego) * mask[..., None]
+    return torch.cat([pos, frame[..., 2:]], dim=-1), origin + ego[:, 0]
+
+
+def collision_probability(log_no: torch.Tensor) -> torch.Tensor:
+    return -torch.expm1(log_no)
+
+
+def collision_bce(log_no: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-sample BCE of the noisy-or probability (numerically stable)."""
+    log_p = torch.log(-torch.expm1(torch.clamp(log_no, max=-1e-7)))
+    return -(target * log_p + (1 - target) * log_no)
+
+
+class DrivingWorldModel:
+    """The planners' world-model interface on Kinematics rows:
+
+        rollout(states (B, n, 7), actions (B, H, A) one-hot) -> (states (B, H, n, 7), p_collision (B, H))
+
+    The vehicles of the first state are followed for the whole horizon (none enter)."""
+
+    any_n = True
+
+    def __init__(self, net: VehicleGNN) -> None:
+        self.net = net.eval()
+        self.action_spec = ActionSpec(discrete=True, dim=net.config.actions)
+        self.config = net.config
+
+    @property
+    def action_dim(self) -> int:
+        return self.net.config.actions
+
+    @torch.inference_mode()
+    def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        states, actions = np.asarray(states), np.asarray(actions)
+        if states.ndim != 3 or states.shape[-1] != 7 or actions.ndim != 3 or actions.shape[0] != states.shape[0] \
+                or actions.shape[2] != self.action_dim:
+            raise ValueError(f"states (B, n, 7) and actions (B, H, {self.action_dim}) expected, "
+                             f"got {states.shape} and {actions.shape}")
+        frame, mask, origin = rows_to_frame(torch.as_tensor(states, dtype=torch.float64))
+        frame, origin = frame.float(), origin.float()
+        a = torch.as_tensor(actions, dtype=torch.float32)
+        out, probs = [], []
+        for t in range(a.shape[1]):
+            nxt, log_no = self.net.step(frame, mask, origin, a[:, t])
+            out.append(frame_to_rows(nxt, mask, origin))
+            probs.append(collision_probability(log_no))
+            frame, origin = recentre(nxt, origin, mask)
+        return torch.stack(out, 1).double().numpy(), torch.stack(probs, 1).double().numpy()
+
+
+# ------------------------------------------------------------------ files
+def save_model(net: VehicleGNN, path, extra: dict[str, Any] | None = None) -> None:
+    """One safetensors file with the config and figures in its metadata (written atomically)."""
+    import json
+
+    from safetensors.torch import save
+
+    from ..storage import atomic_write
+
+    meta = {"format": FORMAT, "config": json.dumps(net.config.to_dict()), "extra": json.dumps(extra or {})}
+    atomic_write(path, save({k: v.contiguous() for k, v in net.state_dict().items()}, metadata=meta))
+
+
+def load_model(path) -> DrivingWorldModel:
+    import json
+
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a driving model (format {meta.get('format')!r}, expected {FORMAT!r})")
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iteration)
+    net = VehicleGNN(DrivingModelConfig.from_dict(json.loads(meta["config"])))
+    net.load_state_dict(tensors)
+    return DrivingWorldModel(net)

@@ -1,0 +1,190 @@
+"""Training and the world-model figures of the driving GNN (docs/driving.md section 2).
+
+The loss unrolls the network for ``unroll`` steps from each window's first state
+on its own predictions (open loop, as a planner uses it) and measures every present
+vehicle's frame error in units of the 1-step residual std against constant velocity
+(ego and others apart), plus the BCE of the collision probability of each step. The
+state of a crash step is not fitted (highway-env stops crashed vehicles at once;
+the episode ends there).
+
+Figures (:func:`evaluate`): the mean position error (metres) of the other vehicles
+and of the ego after 1 and 5 steps against the constant-velocity baseline, and the
+collision AUC of the 1-step prediction from recorded states.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..training.metrics import auc
+from .adapter import scene
+from .data import Windows, kinematics_rows
+from .model import (
+    FRAME,
+    DrivingModelConfig,
+    VehicleGNN,
+    collision_bce,
+    collision_probability,
+    constant_velocity,
+    recentre,
+    rows_to_frame,
+)
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 1500
+    batch: int = 128
+    lr: float = 2e-3
+    unroll: int = 3
+    hidden: int = 64
+    crash_weight: float = 1.0
+    seed: int = 0
+    max_seconds: float = 600.0
+
+
+@dataclass
+class Batch:
+    frame: torch.Tensor  # (B, K+1, n, 6) in the window's first frame (positions relative to the first ego)
+    mask: torch.Tensor  # (B, K+1, n)
+    origin: torch.Tensor  # (B, 2) the first ego's road position
+    actions: torch.Tensor  # (B, K, A) one-hot
+    crash: torch.Tensor  # (B, K)
+    valid: torch.Tensor  # (B, K)
+
+
+def to_batch(w: Windows, actions: int) -> Batch:
+    """Windows -> tensors in each window's first frame (float64 for the subtraction, then float32)."""
+    rows = torch.as_tensor(kinematics_rows(w.rows[:, :1]), dtype=torch.float64)
+    _, _, origin = rows_to_frame(rows[:, 0])
+    absolute = torch.as_tensor(w.rows, dtype=torch.float64)
+    mask = absolute[..., 0] > 0.5
+    pos = (absolute[..., 1:3] - origin[:, None, None]) * mask[..., None]
+    frame = torch.cat([pos, absolute[..., 3:7] * mask[..., None]], dim=-1)
+    onehot = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
+    return Batch(frame.float(), mask, origin.float(), onehot, torch.as_tensor(w.crash, dtype=torch.float32),
+                 torch.as_tensor(w.valid))
+
+
+def residual_std(b: Batch, dt: float) -> list[list[float]]:
+    """Std of the 1-step residuals against constant velocity, rows ego / others (crash steps left out)."""
+    ok = b.valid[:, 0] & (b.crash[:, 0] < 0.5)
+    res = b.frame[ok, 1] - constant_velocity(b.frame[ok, 0], dt)
+    both = b.mask[ok, 0] & b.mask[ok, 1]
+    out = []
+    for nodes in (slice(0, 1), slice(1, None)):
+        r, m = res[:, nodes], both[:, nodes]
+        std = r[m].std(0) if m.any() else torch.ones(FRAME)
+        out.append([max(float(x), 1e-2) for x in std])
+    return out
+
+
+def unroll(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """k open-loop steps from each window's first state -> frames (B, k, n, 6) in the first frame
+    and log(1 - p_collision) (B, k)."""
+    frame, mask, origin = b.frame[:, 0], b.mask[:, 0], b.origin
+    offset = torch.zeros_like(origin)
+    frames, logs = [], []
+    for t in range(k):
+        nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t])
+        frames.append(nxt + torch.cat([offset, torch.zeros_like(nxt[..., 2:])[:, 0]], dim=-1)[:, None] * mask[..., None])
+        logs.append(log_no)
+        frame, new_origin = recentre(nxt, origin + offset, mask)
+        offset = new_origin - origin
+    return torch.stack(frames, 1), torch.stack(logs, 1)
+
+
+def loss_terms(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    pred, log_no = unroll(net, b, k)
+    n = pred.shape[2]
+    alive = torch.cumprod((b.crash[:, :k] < 0.5).float(), 1) * b.valid[:, :k]  # steps with a state to fit
+    m = b.mask[:, 1:k + 1] & b.mask[:, :1] & (alive[..., None] > 0)
+    err = ((pred - b.frame[:, 1:k + 1]) / net.node_std(n)) ** 2
+    state = (err.sum(-1) * m).sum() / m.sum().clamp_min(1)
+    # the collision of step t is predicted only while the ego is alive and the step happened
+    seen = b.valid[:, :k] & (torch.cumsum(b.crash[:, :k], 1) - b.crash[:, :k] < 0.5)
+    bce = (collision_bce(log_no, b.crash[:, :k]) * seen).sum() / seen.sum().clamp_min(1)
+    return state, bce
+
+
+def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str], None] | None = print) -> VehicleGNN:
+    cfg = cfg or TrainConfig()
+    s = scene(windows.meta["scene"])
+    torch.manual_seed(cfg.seed)
+    full = to_batch(windows, s.actions)
+    model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
+                                   absolute_scale=s.absolute_scale, hidden=cfg.hidden)
+    model_cfg.delta_std = residual_std(full, model_cfg.dt)
+    net = VehicleGNN(model_cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    k = min(cfg.unroll, windows.actions.shape[1])
+    start = time.perf_counter()
+    net.train()
+    for step in range(cfg.steps):
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
+        idx = torch.randint(len(windows), (cfg.batch,), generator=gen)
+        b = Batch(*(getattr(full, f)[idx] for f in ("frame", "mask", "origin", "actions", "crash", "valid")))
+        state, bce = loss_terms(net, b, k)
+        loss = state + cfg.crash_weight * bce
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"the loss is not finite at step {step}")
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+        if log and (step % 250 == 0 or step == cfg.steps - 1):
+            log(f"step {step}: state {state.item():.4f} collision {bce.item():.4f}")
+        if time.perf_counter() - start > cfg.max_seconds:
+            if log:
+                log(f"stopped after {cfg.max_seconds:.0f} s at step {step}")
+            break
+    return net.eval()
+
+
+@torch.no_grad()
+def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
+    """Position errors (m) of the GNN and of constant velocity after each k, and the collision AUC."""
+    b = to_batch(windows, net.config.actions)
+    kmax = min(max(ks), windows.actions.shape[1])
+    pred, log_no = unroll(net, b, kmax)
+    cv = b.frame[:, :1].clone()
+    cvs = []
+    for _ in range(kmax):
+        cv = constant_velocity(cv, net.config.dt)
+        cvs.append(cv[:, 0])
+    cvs = torch.stack(cvs, 1)
+    alive = torch.cumprod((b.crash[:, :kmax] < 0.5).float(), 1) * b.valid[:, :kmax]
+    out: dict[str, float] = {}
+    for k in ks:
+        if k > kmax:
+            continue
+        m = b.mask[:, k] & b.mask[:, 0] & (alive[:, k - 1, None] > 0)
+        for who, nodes in (("vehicles", slice(1, None)), ("ego", slice(0, 1))):
+            mm = m[:, nodes]
+            for name, p in (("gnn", pred), ("cv", cvs)):
+                e = (p[:, k - 1, nodes, :2] - b.frame[:, k, nodes, :2]).norm(dim=-1)
+                out[f"{who}_{k}step_{name}_m"] = float(e[mm].mean())
+            out[f"{who}_{k}step_ratio"] = out[f"{who}_{k}step_gnn_m"] / max(out[f"{who}_{k}step_cv_m"], 1e-9)
+        out[f"{k}step_windows"] = int(m[:, 1:].any(-1).sum())
+    first = b.valid[:, 0]
+    p1 = collision_probability(log_no[:, 0])[first].numpy()
+    y1 = b.crash[first, 0].numpy()
+    out["collision_auc"] = auc(p1, y1)
+    out["collision_positives"] = int(y1.sum())
+    out["collision_samples"] = int(len(y1))
+    return out
+
+
+def split(windows: Windows, test_fraction: float = 0.2) -> tuple[Windows, Windows]:
+    """Train / test by episode order (the last episodes' windows are the test split)."""
+    n = len(windows)
+    cut = int(round(n * (1 - test_fraction)))
+    return windows.subset(np.arange(cut)), windows.subset(np.arange(cut, n))
