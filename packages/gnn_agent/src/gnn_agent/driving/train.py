@@ -37,12 +37,17 @@ from .model import (
 )
 
 
+#: the loss weights of the frame's features: the headings' residuals (lane changes that other
+#: vehicles start on their own) are the least predictable and matter least to a planner
+FEATURE_WEIGHTS = torch.tensor([1.0, 1.0, 1.0, 1.0, 0.25, 0.25])
+
+
 @dataclass
 class TrainConfig:
     steps: int = 1500
     batch: int = 128
-    lr: float = 2e-3
-    unroll: int = 3
+    lr: float = 5e-3
+    unroll: int = 2
     hidden: int = 64
     crash_weight: float = 1.0
     seed: int = 0
@@ -105,7 +110,7 @@ def loss_terms(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.T
     n = pred.shape[2]
     alive = torch.cumprod((b.crash[:, :k] < 0.5).float(), 1) * b.valid[:, :k]  # steps with a state to fit
     m = b.mask[:, 1:k + 1] & b.mask[:, :1] & (alive[..., None] > 0)
-    err = ((pred - b.frame[:, 1:k + 1]) / net.node_std(n)) ** 2
+    err = ((pred - b.frame[:, 1:k + 1]) / net.node_std(n)) ** 2 * FEATURE_WEIGHTS
     state = (err.sum(-1) * m).sum() / m.sum().clamp_min(1)
     # the collision of step t is predicted only while the ego is alive and the step happened
     seen = b.valid[:, :k] & (torch.cumsum(b.crash[:, :k], 1) - b.crash[:, :k] < 0.5)

@@ -1,0 +1,173 @@
+"""MPC in traffic: the env's own reward terms as a planner cost, policies, seeded episodes
+(docs/driving.md section 3).
+
+The cost of a predicted sequence is minus its expected return under the model's
+collision probabilities: with p_t the probability of a crash in step t and
+``alive_t = prod_{s<=t} (1 - p_s)``,
+
+    cost_t = -alive_{t-1} (1 - p_t) r_t + crash_cost * alive_{t-1} p_t
+
+where r_t is the env's reward of a crash-free step computed from the predicted ego
+row (highway: speed and right-lane terms, normalized as highway-env does;
+intersection: the speed term) and ``crash_cost`` stands for the episode the crash
+ends (highway-env terminates at a crash). The planner is the package's CEM
+(categorical over the meta-actions) through its cost-function interface; nothing
+in the planner is driving-specific.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..planning import CEMConfig, CEMPlanner
+from ..planning.objective import CostFunction
+from .adapter import make_env, scene
+
+
+def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
+    return np.clip((x - low) / (high - low), 0.0, 1.0)
+
+
+def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0)) -> np.ndarray:
+    """highway-env's normalized reward of a crash-free step from predicted rows (B, H, n, 7):
+    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``."""
+    ego = states[..., 0, :]
+    speed = _lmap01(ego[..., 3], *speed_range)  # forward speed: vx on the straight road
+    lane = np.clip(np.round(ego[..., 2] / 4.0), 0, lanes - 1) / max(lanes - 1, 1)
+    return (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
+
+
+def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
+    """intersection-v0's reward of a crash-free step before arrival: the speed term."""
+    ego = states[..., 0, :]
+    return _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
+
+
+REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"highway": highway_reward,
+                                                          "intersection": intersection_reward}
+
+
+def driving_cost(name: str, crash_cost: float = 10.0) -> CostFunction:
+    """The planner cost of a scene (module docstring)."""
+    reward = REWARDS[scene(name).name]
+
+    def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
+        p = np.clip(p, 0.0, 1.0)
+        alive_before = np.concatenate([np.ones_like(p[:, :1]), np.cumprod(1 - p, axis=1)[:, :-1]], axis=1)
+        return alive_before * (crash_cost * p - (1 - p) * reward(states))
+
+    return cost
+
+
+# ------------------------------------------------------------------ policies
+class RandomDriver:
+    def __init__(self, actions: int, seed: int = 0) -> None:
+        self.actions, self.rng = actions, np.random.default_rng(seed)
+
+    def __call__(self, obs: np.ndarray) -> int:
+        return int(self.rng.integers(self.actions))
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+
+class ConstantDriver:
+    def __init__(self, action: int) -> None:
+        self.action = action
+
+    def __call__(self, obs: np.ndarray) -> int:
+        return self.action
+
+    def reset(self, seed: int) -> None:
+        pass
+
+
+class MPCDriver:
+    """CEM on a world model with :func:`driving_cost`; the observation is the model's state."""
+
+    def __init__(self, model, name: str, cem: CEMConfig | None = None, crash_cost: float = 10.0,
+                 seed: int = 0) -> None:
+        self.planner = CEMPlanner(model, cem or CEMConfig(horizon=5, population=64, elites=8, iterations=3),
+                                  seed=seed, cost=driving_cost(name, crash_cost))
+        self.seed = seed
+
+    def __call__(self, obs: np.ndarray) -> int:
+        return int(np.argmax(self.planner.plan(np.asarray(obs, dtype=np.float64)[None])[0]))
+
+    def reset(self, seed: int) -> None:
+        self.planner.reset()
+        self.planner.rng = np.random.default_rng(seed)
+
+
+@dataclass
+class Episode:
+    ret: float
+    crashed: bool
+    arrived: bool
+    steps: int
+    latencies: list[float] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)
+
+
+def run_episode(name: str, policy, seed: int, record: bool = False, env=None) -> Episode:
+    """One seeded episode (``env.reset(seed=seed)``); ``policy(obs) -> action``."""
+    own = env is None
+    if own:
+        env = make_env(name, render_mode="rgb_array" if record else None)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    ep = Episode(0.0, False, False, 0)
+    if record:
+        ep.frames.append(env.render())
+    done = False
+    while not done:
+        start = time.perf_counter()
+        action = policy(obs)
+        ep.latencies.append(time.perf_counter() - start)
+        obs, reward, terminated, truncated, info = env.step(action)
+        ep.ret += float(reward)
+        ep.steps += 1
+        ep.crashed = ep.crashed or bool(info["crashed"])
+        done = terminated or truncated
+        if record:
+            ep.frames.append(env.render())
+    u = env.unwrapped
+    ep.arrived = bool(u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else False
+    if own:
+        env.close()
+    return ep
+
+
+def mean_ci(x) -> tuple[float, float]:
+    """Mean and the half-width of its normal 95% interval."""
+    x = np.asarray(x, float)
+    if len(x) < 2:
+        return float(x.mean()), float("nan")
+    return float(x.mean()), float(1.96 * x.std(ddof=1) / np.sqrt(len(x)))
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson 95% interval of a rate k / n."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(centre - half), float(centre + half)
+
+
+def summarize(method: str, episodes: list[Episode]) -> dict:
+    rets = [e.ret for e in episodes]
+    crashes = sum(e.crashed for e in episodes)
+    arrivals = sum(e.arrived for e in episodes)
+    lat = np.concatenate([e.latencies for e in episodes]) * 1e3
+    m, ci = mean_ci(rets)
+    return {"method": method, "episodes": len(episodes), "return": m, "return_ci": ci,
+            "crash_rate": crashes / len(episodes), "crash_ci": wilson(crashes, len(episodes)),
+            "arrival_rate": arrivals / len(episodes), "arrival_ci": wilson(arrivals, len(episodes)),
+            "steps": float(np.mean([e.steps for e in episodes])),
+            "latency_median_ms": float(np.median(lat)), "latency_p95_ms": float(np.percentile(lat, 95))}

@@ -1,0 +1,240 @@
+"""gnn_agent.driving: highway-env scenes as vehicle graphs, the vehicle GNN, MPC in traffic.
+
+The tests that need highway-env skip with the reason where the driving extra is absent;
+the dev group installs it, so they run in CI (small budgets: about half a minute)."""
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from gnn_agent.driving import data, mpc, train
+from gnn_agent.driving.adapter import graph, kinematics_config, make_env, road_rows, scene
+from gnn_agent.driving.model import (
+    DrivingModelConfig,
+    DrivingWorldModel,
+    VehicleGNN,
+    frame_to_rows,
+    load_model,
+    rows_to_frame,
+    save_model,
+)
+from gnn_agent.extras import MissingExtraError
+from gnn_agent.planning import ActionSpec
+
+needs_highway = pytest.mark.skipif(
+    importlib.util.find_spec("highway_env") is None,
+    reason='highway-env (the driving extra) is not installed: pip install "gnn-agent[driving]"')
+
+
+def test_make_env_without_the_extra_says_how_to_install(monkeypatch):
+    for name in [m for m in sys.modules if m == "highway_env" or m.startswith("highway_env.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "highway_env", None)
+    with pytest.raises(MissingExtraError, match=r'pip install "gnn-agent\[driving\]"'):
+        make_env("highway")
+
+
+def test_the_agent_package_imports_no_driving_code():
+    import subprocess
+
+    code = "import gnn_agent, gnn_agent.cli, sys; print([m for m in sys.modules if 'highway' in m or '.driving' in m])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_frames_round_trip_and_keep_absent_rows_zero():
+    rng = np.random.default_rng(0)
+    rows = rng.normal(size=(4, 6, 7)) * 10
+    rows[..., 0] = 1.0
+    rows[:, 4:] = 0.0  # two absent vehicles
+    frame, mask, origin = rows_to_frame(torch.as_tensor(rows))
+    assert mask[:, :4].all() and not mask[:, 4:].any()
+    assert torch.equal(frame[:, 0, :2], torch.zeros(4, 2))  # the ego at the origin
+    np.testing.assert_allclose(frame[:, 1:4, 2:4], rows[:, 1:4, 3:5] + rows[:, :1, 3:5])  # absolute velocities
+    np.testing.assert_allclose(frame_to_rows(frame, mask, origin).numpy(), rows, atol=1e-12)
+    moved = frame.clone()
+    moved[..., :2] += torch.tensor([3.0, -1.0])  # every vehicle moved alike: the same relative rows
+    back = frame_to_rows(moved, mask, origin).numpy()
+    np.testing.assert_allclose(back[:, 1:], rows[:, 1:], atol=1e-12)
+    np.testing.assert_allclose(back[:, 0, 1:3], rows[:, 0, 1:3] + [3.0, -1.0])
+
+
+@needs_highway
+@pytest.mark.parametrize("name", ["highway", "intersection"])
+def test_graph_rows_are_highway_envs_kinematics_rows(name):
+    s = scene(name)
+    env = make_env(name)
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        rows, vehicles = road_rows(env, s.nodes)
+        if name == "highway":
+            np.testing.assert_allclose(obs, rows, atol=1e-4)  # float32 observation
+        # intersection-v0 spawns vehicles after its step's observation: compare with the road's now
+        obs = env.unwrapped.observation_type.observe()
+        np.testing.assert_allclose(obs, rows, atol=1e-4)
+        assert vehicles[0] is env.unwrapped.vehicle
+        g = graph(obs)
+        present = len(vehicles)
+        assert g.mask[:present].all() and not g.mask[present:].any()
+        for i, v in enumerate(vehicles):  # positions relative to the ego, absolute velocities
+            np.testing.assert_allclose(g.nodes[i, :2], v.position - vehicles[0].position, atol=1e-3)
+            np.testing.assert_allclose(g.nodes[i, 2:4], v.velocity, atol=1e-3)
+        np.testing.assert_allclose(g.origin, vehicles[0].position, atol=1e-3)
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(s.actions)))
+        if terminated or truncated:
+            break
+    env.close()
+
+
+@needs_highway
+def test_presence_mask_when_fewer_vehicles_than_nodes():
+    env = make_env("highway", vehicles_count=3)
+    obs, _ = env.reset(seed=0)
+    assert kinematics_config(10)["see_behind"]
+    assert obs.shape == (10, 7) and obs[:4, 0].all() and not obs[4:].any()
+    g = graph(obs)
+    assert g.mask.tolist() == [True] * 4 + [False] * 6 and not g.nodes[4:].any()
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    if importlib.util.find_spec("highway_env") is None:
+        pytest.skip('highway-env (the driving extra) is not installed: pip install "gnn-agent[driving]"')
+    return data.record("highway", 240, seed=0)
+
+
+@needs_highway
+def test_windows_follow_the_same_vehicles(tiny, tmp_path):
+    w = tiny
+    assert w.rows.shape[1:] == (data.HORIZON + 1, 10, 7) and len(w) == 240
+    # step t's first look ahead is step t + 1's start, for the ego (the same vehicle in both)
+    same_episode = w.valid[:-1, 1]
+    np.testing.assert_allclose(w.rows[:-1][same_episode, 1, 0], w.rows[1:][same_episode, 0, 0], atol=1e-4)
+    # random actions crash on highway-fast-v0; nothing is valid after a crash
+    assert w.crash[:, 0].sum() >= 5
+    crashed = w.crash[:, 0] > 0.5
+    assert not w.valid[crashed, 1:].any()
+    data.save(w, tmp_path / "w.npz")
+    back = data.load(tmp_path / "w.npz")
+    assert np.array_equal(back.rows, w.rows) and back.meta == w.meta
+
+
+@needs_highway
+def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
+    torch.set_num_threads(1)
+    net = train.train(tiny, train.TrainConfig(steps=200, batch=64, unroll=1, lr=1e-2), log=None)
+    m = train.evaluate(net, tiny)  # a fit of 240 windows, measured on them
+    assert m["ego_1step_ratio"] < 0.95 and m["ego_5step_ratio"] < 0.95, m
+    assert m["collision_auc"] > 0.9, m
+    untrained = train.evaluate(VehicleGNN(net.config), tiny)
+    assert untrained["collision_auc"] < 0.8 and untrained["ego_1step_ratio"] > 1, untrained
+    save_model(net, tmp_path / "m.safetensors")
+    model = load_model(tmp_path / "m.safetensors")
+    states = data.kinematics_rows(tiny.rows[:3, 0])
+    actions = np.eye(5)[tiny.actions[:3]]
+    a, pa = DrivingWorldModel(net).rollout(states, actions)
+    b, pb = model.rollout(states, actions)
+    assert a.shape == (3, 5, 10, 7) and pa.shape == (3, 5)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pa, pb)
+
+
+class KinematicModel:
+    """A hand-made world model for the planner test: constant velocity, a lane change moves the
+    ego 4 m sideways, FASTER / SLOWER change its speed by 5 m/s; a crash when the ego's 5 x 2 m
+    box meets another vehicle's at the end of the step."""
+
+    action_spec = ActionSpec(discrete=True, dim=5)
+
+    def rollout(self, states, actions):
+        frame, mask, origin = rows_to_frame(torch.as_tensor(states))
+        frame, mask, origin = frame.numpy().copy(), mask.numpy(), origin.numpy().copy()
+        out, probs = [], []
+        for t in range(actions.shape[1]):
+            a = actions[:, t].argmax(-1)
+            frame[:, 0, 2] += np.where(a == 3, 5.0, np.where(a == 4, -5.0, 0.0))
+            frame[..., :2] += frame[..., 2:4]
+            frame[:, 0, 1] += np.where(a == 0, -4.0, np.where(a == 2, 4.0, 0.0))
+            rel = frame[:, 1:, :2] - frame[:, :1, :2]
+            hit = (np.abs(rel[..., 0]) < 5) & (np.abs(rel[..., 1]) < 2) & mask[:, 1:]
+            probs.append(hit.any(-1).astype(float))
+            out.append(frame_to_rows(torch.as_tensor(frame), torch.as_tensor(mask), torch.as_tensor(origin)).numpy())
+            origin = origin + frame[:, 0, :2]
+            frame[..., :2] -= frame[:, :1, :2]
+        return np.stack(out, 1), np.stack(probs, 1)
+
+
+@needs_highway
+def test_the_planner_avoids_an_imminent_crash():
+    """A stopped car 20 m ahead in the ego's lane (the middle one): IDLE hits it in the true
+    simulator, the MPC's action does not."""
+    def scene_env():
+        env = make_env("highway", vehicles_count=1)
+        env.reset(seed=0)
+        u = env.unwrapped
+        ego = u.vehicle
+        road_lane = u.road.network.get_lane(("0", "1", 1))
+        ego.position = road_lane.position(100.0, 0.0)
+        ego.lane_index, ego.lane = ("0", "1", 1), road_lane
+        ego.target_lane_index, ego.heading = ("0", "1", 1), 0.0
+        other = [v for v in u.road.vehicles if v is not ego][0]
+        other.position, other.heading = road_lane.position(120.0, 0.0), 0.0
+        other.speed, other.target_speed = 0.0, 0.0
+        other.lane_index, other.lane = ("0", "1", 1), road_lane
+        return env, u.observation_type.observe()
+
+    def crashes(action):
+        env, _ = scene_env()
+        crashed = False
+        for step in range(2):
+            _, _, terminated, _, info = env.step(action if step == 0 else 1)
+            crashed = crashed or info["crashed"]
+            if terminated:
+                break
+        env.close()
+        return crashed
+
+    assert crashes(1)  # the scene is a crash for IDLE
+    env, obs = scene_env()
+    env.close()
+    driver = mpc.MPCDriver(KinematicModel(), "highway", seed=0)
+    action = driver(obs)
+    assert action in (0, 2), action
+    assert not crashes(action)
+
+
+def test_the_cost_prefers_speed_and_fears_crashes():
+    cost = mpc.driving_cost("highway")
+    states = np.zeros((3, 2, 4, 7))
+    states[..., 0, 0] = 1
+    states[0, :, 0, 3] = 30.0
+    states[1, :, 0, 3] = 20.0
+    states[2, :, 0, 3] = 30.0
+    p = np.zeros((3, 2))
+    p[2, 0] = 0.5
+    total = cost(states, p).sum(1)
+    assert total[0] < total[1] < total[2]
+
+
+def test_intervals():
+    lo, hi = mpc.wilson(0, 50)
+    assert lo == pytest.approx(0.0, abs=1e-12) and 0.05 < hi < 0.09
+    m, ci = mpc.mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and ci == pytest.approx(1.96 / np.sqrt(3))
+
+
+def test_model_config_and_shapes_without_highway_env():
+    cfg = DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1], absolute_scale=4.0, hidden=16)
+    model = DrivingWorldModel(VehicleGNN(cfg))
+    states = np.zeros((2, 4, 7))
+    states[:, :2, 0] = 1
+    s, p = model.rollout(states, np.eye(5)[[[1, 1, 3], [0, 2, 4]]])
+    assert s.shape == (2, 3, 4, 7) and p.shape == (2, 3) and ((p >= 0) & (p <= 1)).all()
+    assert not s[:, :, 2:].any()  # absent vehicles stay absent
+    with pytest.raises(ValueError, match="actions"):
+        model.rollout(states, np.zeros((2, 3, 4)))
