@@ -127,7 +127,7 @@ def test_windows_follow_the_same_vehicles(tiny, tmp_path):
 @needs_highway
 def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
     torch.set_num_threads(1)
-    net = train.train(tiny, train.TrainConfig(steps=200, batch=64, unroll=1, lr=1e-2), log=None)
+    net = train.train(tiny, train.TrainConfig(steps=500, batch=32, hidden=32, unroll=1), log=None)
     m = train.evaluate(net, tiny)  # a fit of 240 windows, measured on them
     assert m["ego_1step_ratio"] < 0.95 and m["ego_5step_ratio"] < 0.95, m
     assert m["collision_auc"] > 0.9, m
@@ -147,7 +147,7 @@ def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
 class KinematicModel:
     """A hand-made world model for the planner test: constant velocity, a lane change moves the
     ego 4 m sideways, FASTER / SLOWER change its speed by 5 m/s; a crash when the ego's 5 x 2 m
-    box meets another vehicle's at the end of the step."""
+    box meets another vehicle's during the step."""
 
     action_spec = ActionSpec(discrete=True, dim=5)
 
@@ -158,11 +158,15 @@ class KinematicModel:
         for t in range(actions.shape[1]):
             a = actions[:, t].argmax(-1)
             frame[:, 0, 2] += np.where(a == 3, 5.0, np.where(a == 4, -5.0, 0.0))
+            start = frame[..., :2].copy()
             frame[..., :2] += frame[..., 2:4]
             frame[:, 0, 1] += np.where(a == 0, -4.0, np.where(a == 2, 4.0, 0.0))
-            rel = frame[:, 1:, :2] - frame[:, :1, :2]
-            hit = (np.abs(rel[..., 0]) < 5) & (np.abs(rel[..., 1]) < 2) & mask[:, 1:]
-            probs.append(hit.any(-1).astype(float))
+            hit = np.zeros(len(frame), bool)
+            for u in np.linspace(0.1, 1.0, 10):  # swept: a fast car does not jump over a stopped one
+                pos = start + u * (frame[..., :2] - start)
+                rel = pos[:, 1:] - pos[:, :1]
+                hit |= ((np.abs(rel[..., 0]) < 5) & (np.abs(rel[..., 1]) < 2) & mask[:, 1:]).any(-1)
+            probs.append(hit.astype(float))
             out.append(frame_to_rows(torch.as_tensor(frame), torch.as_tensor(mask), torch.as_tensor(origin)).numpy())
             origin = origin + frame[:, 0, :2]
             frame[..., :2] -= frame[:, :1, :2]

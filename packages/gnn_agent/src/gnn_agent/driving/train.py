@@ -36,7 +36,6 @@ from .model import (
     rows_to_frame,
 )
 
-
 #: the loss weights of the frame's features: the headings' residuals (lane changes that other
 #: vehicles start on their own) are the least predictable and matter least to a planner
 FEATURE_WEIGHTS = torch.tensor([1.0, 1.0, 1.0, 1.0, 0.25, 0.25])
