@@ -242,3 +242,15 @@ def test_model_config_and_shapes_without_highway_env():
     assert not s[:, :, 2:].any()  # absent vehicles stay absent
     with pytest.raises(ValueError, match="actions"):
         model.rollout(states, np.zeros((2, 3, 4)))
+
+
+@needs_highway
+def test_frames_are_drawn_under_the_dummy_video_driver(monkeypatch):
+    from gnn_agent.driving.adapter import render
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # highway-env's viewer turns itself off under it
+    env = make_env("highway", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = render(env)
+    assert frame.shape == (150, 600, 3) and frame.mean() > 20  # the grey road, not a black frame
+    env.close()

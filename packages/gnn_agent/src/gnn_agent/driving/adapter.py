@@ -78,7 +78,23 @@ def make_env(name: str | Scene, render_mode: str | None = None, **config: Any):
 
     s = scene(name)
     full = {"observation": kinematics_config(s.nodes), **dict(s.overrides), **config}
+    if render_mode == "rgb_array":  # highway-env draws on a display surface otherwise (black with no display)
+        full.setdefault("offscreen_rendering", True)
     return gym.make(s.env_id, config=full, render_mode=render_mode)
+
+
+def render(env) -> np.ndarray:
+    """``env.render()`` of an env made with ``render_mode="rgb_array"``, drawn offscreen.
+
+    highway-env's viewer turns itself off when ``SDL_VIDEODRIVER=dummy`` (as the test suite
+    and the Makefile run), which leaves black frames; offscreen drawing needs no display, so
+    the viewer is turned back on."""
+    frame = env.render()
+    viewer = getattr(env.unwrapped, "viewer", None)
+    if viewer is not None and not viewer.enabled and viewer.offscreen:
+        viewer.enabled = True
+        frame = env.render()
+    return frame
 
 
 def vehicle_row(vehicle, origin=None) -> np.ndarray:

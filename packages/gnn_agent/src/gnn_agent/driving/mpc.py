@@ -25,7 +25,7 @@ import numpy as np
 
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
-from .adapter import make_env, scene
+from .adapter import make_env, render, scene
 
 
 def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
@@ -122,7 +122,7 @@ def run_episode(name: str, policy, seed: int, record: bool = False, env=None) ->
     policy.reset(seed)
     ep = Episode(0.0, False, False, 0)
     if record:
-        ep.frames.append(env.render())
+        ep.frames.append(render(env))
     done = False
     while not done:
         start = time.perf_counter()
@@ -134,7 +134,7 @@ def run_episode(name: str, policy, seed: int, record: bool = False, env=None) ->
         ep.crashed = ep.crashed or bool(info["crashed"])
         done = terminated or truncated
         if record:
-            ep.frames.append(env.render())
+            ep.frames.append(render(env))
     u = env.unwrapped
     ep.arrived = bool(u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else False
     if own:
