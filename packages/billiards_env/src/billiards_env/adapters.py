@@ -64,14 +64,15 @@ def ball_action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
-def observe(state: np.ndarray, config: BilliardsConfig, observation_type: str, image_size: int) -> Any:
+def observe(state: np.ndarray, config: BilliardsConfig, observation_type: str, image_size: int,
+            ball_colors: str = "distinct") -> Any:
     """The observation of a (n, 4) state: float32 state (flat: its rows concatenated),
-    uint8 pixels, or a dict of both."""
+    uint8 pixels (drawn with the colour scheme ``ball_colors``), or a dict of both."""
     if observation_type == "state":
         return state.astype(np.float32)
     if observation_type == "flat":
         return state.astype(np.float32).ravel()
-    pixels = draw(state[:, :2], config.radius, config.size, image_size)
+    pixels = draw(state[:, :2], config.radius, config.size, image_size, ball_colors)
     if observation_type == "pixels":
         return pixels
     return {"state": state.astype(np.float32), "pixels": pixels}
@@ -105,8 +106,10 @@ def reset_world(world: World, rng: np.random.Generator, options: dict | None) ->
 class Renderer:
     """``render()`` for both adapters: a frame (rgb_array) or the window (human)."""
 
-    def __init__(self, world: World, render_mode: str | None, render_size: int, fps: float, caption: str) -> None:
+    def __init__(self, world: World, render_mode: str | None, render_size: int, fps: float, caption: str,
+                 ball_colors: str = "distinct") -> None:
         self.world, self.mode, self.size, self.fps, self.caption = world, render_mode, render_size, fps, caption
+        self.ball_colors = ball_colors
         self._viewer: Viewer | None = None
 
     def __getstate__(self) -> dict:
@@ -118,7 +121,7 @@ class Renderer:
         if self.mode is None:
             return None
         cfg = self.world.config
-        frame = draw(self.world.get_state()[:, :2], cfg.radius, cfg.size, self.size)
+        frame = draw(self.world.get_state()[:, :2], cfg.radius, cfg.size, self.size, self.ball_colors)
         if self.mode == "rgb_array":
             return frame
         if self._viewer is None:

@@ -99,7 +99,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         ds = datasets.generate(
             args.preset, policy, count, args.length, seed=args.seed, split=split, images=not args.no_images,
             image_size=args.image_size, ball_policy=args.ball_policy, workers=args.workers, progress=not args.quiet,
-            contact_rule=args.contact_rule,
+            contact_rule=args.contact_rule, ball_colors=args.ball_colors,
         )
         path = datasets.save(ds, out / f"{split}.npz")
         rows.append((split, ds.table1_row(), path))
@@ -184,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--workers", type=_positive_int, default=min(2, os.cpu_count() or 1))
     gen.add_argument("--no-images", action="store_true", help="store states only")
     gen.add_argument("--image-size", type=_positive_int, default=32)
+    gen.add_argument("--ball-colors", default="distinct", choices=["distinct", "same"],
+                     help="image colours: one per ball, or 'same' (hard mode: all non-ego balls alike)")
     gen.add_argument("--out", required=True, help="output directory (train.npz, test.npz)")
     gen.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     gen.set_defaults(func=cmd_generate)

@@ -49,7 +49,7 @@ import numpy as np
 from .config import BilliardsConfig, get_config
 from .physics import N_DISCRETE_ACTIONS, World
 from .policies import BALL_POLICIES, EGO_POLICIES, get_ball_policy, make_ego_policy
-from .render import draw
+from .render import check_ball_colors, draw
 
 FORMAT = "billiards-env-dataset"
 FORMAT_VERSION = 1
@@ -144,7 +144,7 @@ def _sequence(world: World, ego, ball_policy, rng: np.random.Generator, length: 
 
 
 def _generate_chunk(args: tuple) -> dict[str, Any]:
-    config_dict, policy, ball_policy, seed, split_id, indices, length, image_size = args
+    config_dict, policy, ball_policy, seed, split_id, indices, length, image_size, colors = args
     cfg = BilliardsConfig.from_dict(config_dict)
     world = World(cfg)
     ego = make_ego_policy(policy, cfg)
@@ -164,7 +164,7 @@ def _generate_chunk(args: tuple) -> dict[str, Any]:
         )
     t1 = time.perf_counter()
     if image_size:
-        out["images"] = draw(out["states"][..., :2], cfg.radius, cfg.size, image_size)
+        out["images"] = draw(out["states"][..., :2], cfg.radius, cfg.size, image_size, colors)
     out["timings"] = {"physics": t1 - t0, "render": time.perf_counter() - t1}
     return out
 
@@ -182,12 +182,15 @@ def generate(
     ball_policy: str = "passive",
     workers: int = 1,
     progress: bool = False,
+    ball_colors: str = "distinct",
     **overrides: Any,
 ) -> Dataset:
     """Generate ``n_sequences`` sequences of ``length`` steps with a scripted ego policy.
 
     ``policy``: ``random`` (uniform), ``monte-carlo`` (STOVE's: keep the action,
     switch with probability p ~ U(0.2, 0.3) per step) or ``passive``.
+    ``ball_colors``: the images' colour scheme, ``"distinct"`` or ``"same"`` (hard mode:
+    every non-ego ball the same green); recorded in the metadata when not the default.
     """
     from . import __version__
 
@@ -206,7 +209,7 @@ def generate(
     chunk = max(1, min(50, -(-n_sequences // (4 * workers))))
     jobs = [
         (cfg.to_dict(), policy, ball_policy, seed, SPLITS[split], list(range(s, min(s + chunk, n_sequences))),
-         length, image_size if images else 0)
+         length, image_size if images else 0, check_ball_colors(ball_colors))
         for s in range(0, n_sequences, chunk)
     ]
     bar = None
@@ -248,6 +251,7 @@ def generate(
         "n_sequences": n_sequences,
         "length": length,
         "image_size": image_size if images else None,
+        **({"ball_colors": ball_colors} if ball_colors != "distinct" else {}),
         "index_convention": INDEX_CONVENTION,
         "versions": _versions(__version__),
     }

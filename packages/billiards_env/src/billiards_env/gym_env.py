@@ -18,6 +18,7 @@ from .adapters import (
 from .config import BilliardsConfig, get_config
 from .physics import World
 from .policies import get_ball_policy
+from .render import check_ball_colors
 
 
 class BilliardsEnv(gym.Env):
@@ -95,6 +96,7 @@ class BilliardsEnv(gym.Env):
     | ``image_size`` | 32 | side of pixel observations |
     | ``render_mode`` | None | ``"human"`` or ``"rgb_array"`` |
     | ``render_size`` | 256 | side of rendered frames |
+    | ``ball_colors`` | ``"distinct"`` | colours of pixels and renders: ``"distinct"`` (one per ball) or ``"same"`` (hard mode: every non-ego ball the same green) |
     | ``**overrides`` | | any ``BilliardsConfig`` field, e.g. ``contact_rule="elastic"`` |
 
     The env pickles (and deep-copies) with its episode: a copy goes on exactly as
@@ -113,9 +115,11 @@ class BilliardsEnv(gym.Env):
         image_size: int = 32,
         render_mode: str | None = None,
         render_size: int = 256,
+        ball_colors: str = "distinct",
         **overrides: Any,
     ) -> None:
         self.config = get_config(preset, **overrides)
+        self.ball_colors = check_ball_colors(ball_colors)
         check_observation_type(observation_type, image_size)
         check_render(render_mode, render_size, self.metadata["render_modes"])
         self.ball_policy_name = ball_policy
@@ -129,7 +133,8 @@ class BilliardsEnv(gym.Env):
         self.observation_space = observation_space(self.config, observation_type, image_size)
         self.action_space = ego_action_space(self.config)
         self._needs_reset = True
-        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"], "Billiards")
+        self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"], "Billiards",
+                                  ball_colors)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -149,7 +154,7 @@ class BilliardsEnv(gym.Env):
         return self._observe(), -1.0 if contacts else 0.0, False, False, {"contacts": contacts}
 
     def _observe(self):
-        return observe(self.world.get_state(), self.config, self.observation_type, self.image_size)
+        return observe(self.world.get_state(), self.config, self.observation_type, self.image_size, self.ball_colors)
 
     def render(self):
         if self.render_mode is None:

@@ -28,16 +28,34 @@ COLORS = np.array(
 )
 
 
-def ball_colors(n: int) -> np.ndarray:
+#: the ``ball_colors`` schemes: "distinct" (the default: :data:`COLORS`, one per ball) or "same"
+#: (hard mode: the ego red, every other ball the same green, same brightness)
+BALL_COLOR_SCHEMES = ("distinct", "same")
+
+
+def check_ball_colors(scheme: str) -> str:
+    if scheme not in BALL_COLOR_SCHEMES:
+        raise ValueError(f"ball_colors must be one of {list(BALL_COLOR_SCHEMES)}, got {scheme!r}")
+    return scheme
+
+
+def ball_colors(n: int, scheme: str = "distinct") -> np.ndarray:
+    """(n, 3) float32 colours of n balls, ego first: :data:`COLORS` cycled, or for ``scheme="same"``
+    the ego's red and then ``COLORS[1]`` for every other ball (identical-looking balls)."""
+    check_ball_colors(scheme)
+    if scheme == "same":
+        return COLORS[np.minimum(np.arange(n), 1)]
     return COLORS[np.arange(n) % len(COLORS)]
 
 
-def draw(positions: np.ndarray, radius: float, box_size: float, image_size: int = 32) -> np.ndarray:
+def draw(positions: np.ndarray, radius: float, box_size: float, image_size: int = 32,
+         colors: str = "distinct") -> np.ndarray:
     """Rasterize balls at ``positions`` (..., n, 2) into uint8 frames (..., H, W, 3).
 
     Leading dimensions are a batch (e.g. a whole sequence at once). Edges are
     anti-aliased by pixel coverage; where balls overlap their colours add up
-    and saturate (as in STOVE's renderer). Black background.
+    and saturate (as in STOVE's renderer). Black background. ``colors``
+    is a scheme of :data:`BALL_COLOR_SCHEMES` ("same": all non-ego balls alike).
     """
     pos = np.asarray(positions, dtype=np.float32)
     n = pos.shape[-2]
@@ -47,7 +65,7 @@ def draw(positions: np.ndarray, radius: float, box_size: float, image_size: int 
     dy = centres[::-1, None] - pos[..., None, :, 1]  # (..., H, n): row 0 is the top of the box
     dist = np.sqrt(dx[..., None, :, :] ** 2 + dy[..., :, None, :] ** 2)  # (..., H, W, n)
     cover = np.clip((radius - dist) * np.float32(1.0 / px) + np.float32(0.5), 0.0, 1.0)
-    frame = cover @ ball_colors(n)  # (..., H, W, 3)
+    frame = cover @ ball_colors(n, colors)  # (..., H, W, 3)
     return (np.minimum(frame, 255.0) + 0.5).astype(np.uint8)
 
 

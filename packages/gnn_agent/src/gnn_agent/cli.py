@@ -23,8 +23,17 @@ AVOID_PRESETS = tuple(p for p in PRESETS if get_config(p).mode == "avoidance")
 def cmd_train(args: argparse.Namespace) -> int:
     from .training import TrainConfig, train
 
-    result = train(args.data, args.out, from_args(TrainConfig, args), resume=args.resume,
-                   tensorboard=args.tensorboard, progress=not args.quiet, gifs=args.gifs)
+    if args.model == "pixel":
+        from .training.pixel_trainer import PixelConfig, train_pixel
+
+        result = train_pixel(args.data, args.out, from_args(PixelConfig, args), from_args(TrainConfig, args),
+                             resume=args.resume, progress=not args.quiet, gifs=args.gifs)
+        p = result["perception"]
+        print(f"image model: position error {float(p.get('pos_err', 'nan')):.4f} box units, swap rate "
+              f"{float(p.get('swap_rate', 'nan')):.3f} (test sequences {p.get('sequences', '?')})")
+    else:
+        result = train(args.data, args.out, from_args(TrainConfig, args), resume=args.resume,
+                       tensorboard=args.tensorboard, progress=not args.quiet, gifs=args.gifs)
     if result["interrupted"]:
         return 130
     nan = float("nan")
@@ -88,7 +97,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         methods, args.preset, args.horizons, episodes=args.episodes, seed=args.seed, batch=args.batch,
         ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
         log=None if args.quiet else print, planner=args.planner, planner_config=from_args(PLANNERS[args.planner], args),
-        model=args.model, ppo_model=args.ppo_model)
+        model=args.model, ppo_model=args.ppo_model, pixel_model=args.pixel_model, ball_colors=args.ball_colors)
     title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
@@ -155,6 +164,11 @@ def _add_train(sub) -> None:
     tr.add_argument("--data", required=True, help="directory made by `billiards-env generate`")
     tr.add_argument("--out", required=True, help="run directory: checkpoints, metrics.csv, curves.png, GIFs")
     add_options(tr, TrainConfig)
+    from .training.pixel_trainer import PixelConfig
+
+    tr.add_argument("--model", default="gnn", choices=["gnn", "pixel"],
+                    help="gnn: on states; pixel: image model + GNN from frames only (docs/pixels.md)")
+    add_options(tr, PixelConfig)
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--tensorboard", action="store_true", help="also log to --out/tensorboard")
     tr.add_argument("--gifs", type=nonnegative_int, default=2, help="real-vs-predicted rollout GIFs written at the end")
@@ -191,6 +205,9 @@ def _add_evaluate(sub) -> None:
     add_options(ev, MCTSConfig, ("expansions", "rollout_steps"))
     ev.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev.add_argument("--ppo-model", help="policy.json of a PPO run (for --policy ppo)")
+    ev.add_argument("--pixel-model", help="run directory of `train --model pixel` (for --policy pixel-mpc)")
+    ev.add_argument("--ball-colors", default="distinct", choices=["distinct", "same"],
+                    help="colours of the pixel observations ('same': hard mode)")
     _episode_options(ev, "reports/evaluate")
     ev.set_defaults(func=cmd_evaluate)
 

@@ -32,7 +32,9 @@ EVAL_SEED_OFFSET = 10_000
 #: evaluation episodes per method unless said (the headline figures' number)
 EPISODES = 100
 #: the policies ``evaluate`` knows by name
-POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo")
+POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo", "pixel-mpc")
+#: the policies that act from pixel observations
+PIXEL_POLICIES = ("pixel-mpc",)
 #: the planners of the MPC policies, with the config each takes
 PLANNERS: dict[str, type] = {"cem": CEMConfig, "mcts": MCTSConfig}
 
@@ -77,10 +79,14 @@ def run_episodes(
     method: str = "",
     horizon: int | None = None,
     progress: Callable[[int], None] | None = None,
+    observation_type: str = "state",
+    ball_colors: str = "distinct",
 ) -> EvalResult:
-    """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the frames of episode 0."""
+    """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the frames of episode 0.
+    ``observation_type`` and ``ball_colors`` go to the envs (pixels for pixel policies)."""
     envs = [BilliardsEnv(preset, ball_policy=ball_policy, render_mode="rgb_array" if record and i == 0 else None,
-                         render_size=128) for i in range(min(batch, episodes))]
+                         render_size=128, observation_type=observation_type, ball_colors=ball_colors)
+            for i in range(min(batch, episodes))]
     rates: list[float] = []
     latencies: list[float] = []
     frames: list[np.ndarray] = []
@@ -166,7 +172,8 @@ def gnn_model(preset: str, source: str | os.PathLike | None = None):
 
 def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, ball_policy: str = "passive",
                 planner: str = "cem", planner_config: CEMConfig | MCTSConfig | None = None,
-                model: str | os.PathLike | None = None, ppo_model: str | os.PathLike | None = None):
+                model: str | os.PathLike | None = None, ppo_model: str | os.PathLike | None = None,
+                pixel_model: str | os.PathLike | None = None):
     """A policy of :data:`POLICIES` for ``preset``. MPC plans with ``planner`` configured by
     ``planner_config`` (its defaults if None), whose horizon (MCTS: tree depth) is ``horizon``;
     ``model`` is the GNN (see :func:`gnn_model`), ``ppo_model`` a policy.json of ``ppo train``."""
@@ -182,16 +189,26 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
         return PPOPolicy(ppo_model)
     if planner not in PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; choose from {list(PLANNERS)}")
-    world = SimulatorModel(preset, ball_policy=ball_policy, seed=seed) if name == "gt-mpc" else gnn_model(preset, model)
     config = planner_config if planner_config is not None else PLANNERS[planner]()
     config = dataclasses.replace(config, **{"depth" if planner == "mcts" else "horizon": horizon})
+    if name == "pixel-mpc":
+        from .models.pixel import load_pixel_model
+        from .policies import PixelMPCPolicy
+
+        if not pixel_model:
+            raise ValueError("--policy pixel-mpc needs --pixel-model (a run directory of `train --model pixel`)")
+        world = load_pixel_model(pixel_model)
+        if world.config.action_mode != get_config(preset).action_mode:
+            raise ValueError(f"pixel model {pixel_model} has {world.config.action_mode} actions, preset {preset} not")
+        return PixelMPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
+    world = SimulatorModel(preset, ball_policy=ball_policy, seed=seed) if name == "gt-mpc" else gnn_model(preset, model)
     return MPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
 
 
 def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[int] = (10,), *, episodes: int = EPISODES,
                       seed: int = 0, batch: int = 10, ball_policy: str = "passive", gifs: bool = True,
                       progress: bool = False, log: Callable[[str], None] | None = None,
-                      **policy_options: Any) -> list[EvalResult]:
+                      ball_colors: str = "distinct", **policy_options: Any) -> list[EvalResult]:
     """Run every method (the MPC ones at every horizon) on the same seeded episodes;
     ``policy_options`` go to :func:`make_policy`."""
     unknown = [m for m in methods if m not in POLICIES]
@@ -205,7 +222,9 @@ def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[in
             policy = make_policy(method, preset, h or 1, seed=seed, ball_policy=ball_policy, **policy_options)
             bar = _progress_bar(episodes, f"{method} H={h or '-'}") if progress else None
             res = run_episodes(policy, preset, episodes, seed, batch=batch, ball_policy=ball_policy, record=gifs,
-                               method=method, horizon=h, progress=bar.update if bar else None)
+                               method=method, horizon=h, progress=bar.update if bar else None,
+                               observation_type="pixels" if method in PIXEL_POLICIES else "state",
+                               ball_colors=ball_colors)
             if bar:
                 bar.close()
             if log is not None:

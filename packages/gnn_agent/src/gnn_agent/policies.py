@@ -56,6 +56,36 @@ class MPCPolicy:
         return (actions[0] if single else actions), None
 
 
+class PixelMPCPolicy(MPCPolicy):
+    """:class:`MPCPolicy` acting from pixels with a :class:`~gnn_agent.models.pixel.PixelWorldModel`.
+
+    ``obs`` is a frame (H, W, 3) or a batch (K, H, W, 3) of K environments. The policy keeps
+    the history it needs (the last two tracked slot positions of each environment,
+    :class:`~gnn_agent.models.pixel.FrameTracker`), infers the latent states from it and plans
+    on them; :meth:`reset` (at each episode start) clears it."""
+
+    def __init__(self, model, planner: str | Any = "cem", seed: int | None = 0, **kwargs: Any):
+        from .models.pixel import FrameTracker
+
+        super().__init__(model, planner, seed, **kwargs)
+        self.tracker = FrameTracker(model)
+        self.last_states: np.ndarray | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self.tracker.reset()
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        obs = np.asarray(obs)
+        single = obs.ndim == 3
+        frames = obs[None] if single else obs
+        if frames.ndim != 4 or frames.shape[-1] != 3:
+            raise ValueError(f"PixelMPCPolicy needs frames (H, W, 3) or (K, H, W, 3), got shape {obs.shape}")
+        self.last_states = self.tracker.update(frames)
+        actions, _ = super().predict(self.last_states, deterministic=deterministic)
+        return (actions[0] if single else actions), None
+
+
 class RandomPolicy:
     """Uniform random actions of an action space (seeded)."""
 

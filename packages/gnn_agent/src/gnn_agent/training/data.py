@@ -24,6 +24,21 @@ class Windows:
         self.contacts = torch.as_tensor(rewards < 0, dtype=torch.float32)
         self.config = dataset.config
 
+    @classmethod
+    def from_arrays(cls, seq, actions, contacts, config) -> Windows:
+        """Windows of given arrays: ``seq`` (N, L+1, n, 4), ``actions`` (N, L, A), ``contacts``
+        (N, L) 0/1, as the attributes above (e.g. states inferred from frames)."""
+        self = cls.__new__(cls)
+        self.seq = torch.as_tensor(np.asarray(seq), dtype=torch.float32)
+        self.actions = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
+        self.contacts = torch.as_tensor(np.asarray(contacts), dtype=torch.float32)
+        if self.seq.shape[:2] != (self.actions.shape[0], self.actions.shape[1] + 1) or \
+                self.contacts.shape != self.actions.shape[:2]:
+            raise ValueError(f"seq {tuple(self.seq.shape)}, actions {tuple(self.actions.shape)} and contacts "
+                             f"{tuple(self.contacts.shape)} do not fit (N, L+1, n, 4), (N, L, A), (N, L)")
+        self.config = config
+        return self
+
     @property
     def n_sequences(self) -> int:
         return self.seq.shape[0]

@@ -309,14 +309,36 @@ def train(
     """
     cfg = cfg or TrainConfig()
     cfg.validate()
+    train_w, test_w = Windows(load_split(data_dir, "train")), Windows(load_split(data_dir, "test"))
+    return train_windows(train_w, test_w, out_dir, cfg, data_label=str(data_dir), resume=resume,
+                         tensorboard=tensorboard, progress=progress, gifs=gifs, log=log, on_step=on_step)
+
+
+def train_windows(
+    train_w: Windows,
+    test_w: Windows,
+    out_dir: str | os.PathLike,
+    cfg: TrainConfig | None = None,
+    *,
+    data_label: str = "",
+    resume: bool = False,
+    tensorboard: bool = False,
+    progress: bool = True,
+    gifs: int = 2,
+    log: Callable[[str], None] = print,
+    on_step: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """:func:`train` on windows already built (e.g. the pixel model's inferred states);
+    ``data_label`` is recorded in the checkpoints as their data."""
+    cfg = cfg or TrainConfig()
+    cfg.validate()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    train_w, test_w = Windows(load_split(data_dir, "train")), Windows(load_split(data_dir, "test"))
     if train_w.config != test_w.config:
         raise ValueError("train and test splits come from different env configs")
-    run = _Run(out, data_dir, cfg, train_w, test_w, resume, log)
+    run = _Run(out, data_label, cfg, train_w, test_w, resume, log)
     cfg, state = run.cfg, run.state
     writer = _Writer(out, tensorboard)
     writer.write(state["metrics"])  # a resumed run's rows are those of its checkpoint

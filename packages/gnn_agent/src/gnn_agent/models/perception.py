@@ -1,0 +1,226 @@
+"""The object-centric image model of the pixel world model (docs/pixels.md).
+
+A frame is explained by ``n_slots`` discs of the env's known radius, one per
+slot, each with a colour of its own: slot 0 is the ego, drawn in the ego's known
+red; the other slots' colours are learned. A small CNN proposes, for slot k, a
+heatmap over the pixels whose spatial softmax is the slot's position (in box
+units). The slots are inferred one after another (sequential explaining-away):
+slot k sees the frame minus what slots 0..k-1 drew, so two balls that look the
+same are never both claimed by one slot. The renderer is the env's anti-aliased
+disc rasterizer written in torch (differentiable in the positions), and the
+model is trained on reconstruction alone: no state label is ever read.
+
+Identities over time come from tracking, as in STOVE: a frame's non-ego slots
+are reordered by the assignment that best matches the previous frames'
+constant-velocity prediction (:func:`track`); velocities are finite
+differences of the tracked positions. :func:`best_permutation` is the exact
+assignment (all permutations, n <= 7), so nothing needs scipy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from billiards_env import BilliardsConfig
+from billiards_env.render import COLORS
+
+#: exact assignment by enumeration is used up to this many objects (7! = 5040 permutations)
+MAX_ASSIGN = 7
+
+
+@dataclass
+class PerceptionConfig:
+    """Everything needed to rebuild an image model (saved as JSON beside the weights)."""
+
+    env: dict[str, Any]
+    n_slots: int = 3
+    channels: int = 16
+    image_size: int = 32
+
+    @property
+    def env_config(self) -> BilliardsConfig:
+        return BilliardsConfig.from_dict(self.env)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PerceptionConfig:
+        if not isinstance(data, dict) or set(data) - {f.name for f in dataclasses.fields(cls)} or "env" not in data:
+            raise ValueError(f"not a perception config: {data!r}")
+        config = cls(**data)
+        env = config.env_config
+        for name in ("n_slots", "channels", "image_size"):
+            value = getattr(config, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
+                raise ValueError(f"{name} must be an int in [1, 1024], got {value!r}")
+        if config.n_slots != env.n_balls:
+            raise ValueError(f"n_slots {config.n_slots} differs from the env's {env.n_balls} balls")
+        return config
+
+
+def render_discs(pos: torch.Tensor, colors: torch.Tensor, radius: float, box_size: float, image_size: int) -> torch.Tensor:
+    """(B, K, 2) positions (box units), (K, 3) or (B, K, 3) colours in [0, 1] -> per-slot images
+    (B, K, 3, H, W): the env's renderer (pixel-coverage anti-aliasing, row 0 the top), in torch."""
+    px = box_size / image_size
+    centres = (torch.arange(image_size, dtype=pos.dtype, device=pos.device) + 0.5) * px
+    dx = centres[None, None, None, :] - pos[..., 0, None, None]  # (B, K, 1, W)
+    dy = centres.flip(0)[None, None, :, None] - pos[..., 1, None, None]  # (B, K, H, 1)
+    dist = torch.sqrt(dx**2 + dy**2 + 1e-8)
+    cover = torch.clamp((radius - dist) / px + 0.5, 0.0, 1.0)  # (B, K, H, W)
+    colors = colors if colors.dim() == 3 else colors[None].expand(pos.shape[0], -1, -1)
+    return cover[:, :, None] * colors[..., None, None]
+
+
+def _blur_kernel(sigma: float) -> torch.Tensor:
+    half = math.ceil(3 * sigma)
+    x = torch.arange(-half, half + 1, dtype=torch.float32)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of (B, C, H, W) images (zero padding)."""
+    k = _blur_kernel(sigma).to(images)
+    c, pad = images.shape[1], len(k) // 2
+    out = nn.functional.conv2d(images, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), padding=(0, pad), groups=c)
+    return nn.functional.conv2d(out, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), padding=(pad, 0), groups=c)
+
+
+class SlotEncoder(nn.Module):
+    """Frames (B, H, W, 3) uint8 or (B, 3, H, W) floats in [0, 1] -> slot positions (B, K, 2)."""
+
+    def __init__(self, config: PerceptionConfig) -> None:
+        super().__init__()
+        self.config = config
+        env = config.env_config
+        c, k, size = config.channels, config.n_slots, config.image_size
+        self.radius, self.box_size = float(env.radius), float(env.size)
+        # input: the residual, the frame and two coordinate channels
+        self.cnn = nn.Sequential(
+            nn.Conv2d(8, c, 5, padding=2), nn.ReLU(),
+            nn.Conv2d(c, c, 5, padding=2), nn.ReLU(),
+            nn.Conv2d(c, k, 1),
+        )
+        self.log_temperature = nn.Parameter(torch.tensor(math.log(4.0)))
+        # slot 0: the ego's known red; the others learned (start grey)
+        self.register_buffer("ego_color", torch.tensor(COLORS[0] / 255.0, dtype=torch.float32))
+        self.color_logits = nn.Parameter(torch.zeros(k - 1, 3))
+        px = self.box_size / size
+        centres = (torch.arange(size, dtype=torch.float32) + 0.5) * px
+        xs = centres[None, :].expand(size, size)
+        ys = centres.flip(0)[:, None].expand(size, size)
+        self.register_buffer("grid", torch.stack([xs, ys], -1).reshape(-1, 2))  # (H W, 2) box units
+        lin = torch.linspace(-1, 1, size)
+        self.register_buffer("coords", torch.stack([lin[None, :].expand(size, size), lin[:, None].expand(size, size)]))
+
+    def colors(self) -> torch.Tensor:
+        return torch.cat([self.ego_color[None], torch.sigmoid(self.color_logits)])
+
+    @staticmethod
+    def to_float(frames: torch.Tensor | np.ndarray) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(frames) if not torch.is_tensor(frames) else frames)
+        if x.dtype == torch.uint8:
+            x = x.float().div(255.0)
+        return x.permute(0, 3, 1, 2) if x.shape[-1] == 3 else x
+
+    def forward(self, frames) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> positions (B, K, 2) in box units and the reconstruction (B, 3, H, W)."""
+        image = self.to_float(frames).to(self.grid)
+        b = image.shape[0]
+        colors = self.colors()
+        coords = self.coords[None].expand(b, -1, -1, -1)
+        residual = image
+        positions, drawn = [], []
+        scale = torch.exp(self.log_temperature)
+        for k in range(self.config.n_slots):
+            maps = self.cnn(torch.cat([residual, image, coords], 1))[:, k].reshape(b, -1)
+            weights = torch.softmax(maps * scale, dim=-1)
+            pos = weights @ self.grid  # (B, 2)
+            disc = render_discs(pos[:, None], colors[k : k + 1], self.radius, self.box_size, self.config.image_size)[:, 0]
+            residual = residual - disc
+            positions.append(pos)
+            drawn.append(disc)
+        recon = torch.clamp(torch.stack(drawn, 1).sum(1), 0.0, 1.0)
+        return torch.stack(positions, 1), recon
+
+
+def reconstruction_loss(recon: torch.Tensor, image: torch.Tensor, blur_sigmas=(1.5, 3.0), blur_weight: float = 1.0):
+    """Pixel MSE plus MSE of blurred copies (a long-range gradient for discs far from their ball)."""
+    loss = ((recon - image) ** 2).mean()
+    for sigma in blur_sigmas:
+        loss = loss + blur_weight * ((blur(recon, sigma) - blur(image, sigma)) ** 2).mean() * sigma
+    return loss
+
+
+# ------------------------------------------------------------------ assignment and tracking
+def permutations(n: int) -> np.ndarray:
+    """(n!, n) all permutations of range(n), the identity first."""
+    if not 0 <= n <= MAX_ASSIGN:
+        raise ValueError(f"exact assignment enumerates permutations of at most {MAX_ASSIGN} objects, got {n}")
+    return np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
+
+
+def best_permutation(cost: np.ndarray) -> np.ndarray:
+    """Exact minimum-cost assignment: cost (..., n, n) with cost[i, j] the cost of row i taking
+    column j -> (..., n) perm with row i assigned column perm[i] (ties: the first permutation)."""
+    cost = np.asarray(cost, dtype=np.float64)
+    n = cost.shape[-1]
+    perms = permutations(n)  # (P, n)
+    rows = np.arange(n)
+    totals = cost[..., rows[None, :], perms].sum(-1)  # (..., P)
+    return perms[np.argmin(totals, axis=-1)]
+
+
+def track(positions: np.ndarray) -> np.ndarray:
+    """Keep identities over time: positions (N, T, K, 2) of per-frame slots (slot 0 the ego) ->
+    the same with each frame's slots 1.. reordered to match the previous frames' constant-velocity
+    prediction (the previous position at t = 1) by the exact minimum squared distance."""
+    pos = np.array(positions, dtype=np.float64, copy=True)
+    n_seq, t_len, k = pos.shape[:3]
+    if k <= 2:
+        return pos
+    perms = permutations(k - 1) + 1  # over slots 1..K-1
+    for t in range(1, t_len):
+        pred = pos[:, t - 1] if t == 1 else 2 * pos[:, t - 1] - pos[:, t - 2]
+        cur = pos[:, t]
+        # cost[i, p] = sum_j |pred_j - cur_perm_p[j]|^2
+        cand = cur[:, perms]  # (N, P, K-1, 2)
+        cost = ((cand - pred[:, None, 1:]) ** 2).sum((-1, -2))
+        best = perms[np.argmin(cost, axis=1)]  # (N, K-1)
+        pos[:, t, 1:] = np.take_along_axis(cur, best[..., None], axis=1)
+    return pos
+
+
+def finite_difference_states(positions: np.ndarray) -> np.ndarray:
+    """Tracked positions (N, T, K, 2) -> states (N, T, K, 4) with velocity p_t - p_{t-1}
+    (frame 0: the velocity of frame 1)."""
+    pos = np.asarray(positions, dtype=np.float64)
+    vel = np.diff(pos, axis=1)
+    vel = np.concatenate([vel[:, :1], vel], axis=1) if pos.shape[1] > 1 else np.zeros_like(pos)
+    return np.concatenate([pos, vel], axis=-1)
+
+
+@torch.inference_mode()
+def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512) -> np.ndarray:
+    """Per-frame slot positions of frames (..., H, W, 3) uint8 -> (..., K, 2) float64 (untracked)."""
+    frames = np.asarray(frames)
+    lead = frames.shape[:-3]
+    flat = frames.reshape(-1, *frames.shape[-3:])
+    encoder.eval()
+    out = [encoder(torch.as_tensor(flat[i : i + batch]))[0].double().cpu().numpy() for i in range(0, len(flat), batch)]
+    pos = np.concatenate(out) if out else np.zeros((0, encoder.config.n_slots, 2))
+    return pos.reshape(*lead, encoder.config.n_slots, 2)
+
+
+def infer_states(encoder: SlotEncoder, frames: np.ndarray) -> np.ndarray:
+    """Sequences of frames (N, T, H, W, 3) -> tracked latent states (N, T, K, 4) in box units."""
+    return finite_difference_states(track(encode_frames(encoder, frames)))

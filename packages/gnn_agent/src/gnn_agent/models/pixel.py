@@ -1,0 +1,113 @@
+"""The pixel world model: the image model, the GNN on the states it infers, and its renderer.
+
+:class:`PixelWorldModel` is a :class:`~gnn_agent.models.WorldModel`: its states
+are the latent states the image model infers from frames (positions in box
+units, finite-difference velocities, ego first), so planners use it as they use
+the state GNN. Beside ``rollout`` it has :meth:`infer` (frame histories ->
+states) and :meth:`render` (states -> frames: the decoder).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .gnn import GNNWorldModel
+from .perception import SlotEncoder, best_permutation, encode_frames, finite_difference_states, render_discs, track
+
+
+class PixelWorldModel:
+    """Image model + state dynamics (any ``WorldModel`` over inferred states, normally a GNN)."""
+
+    def __init__(self, encoder: SlotEncoder, dynamics: GNNWorldModel) -> None:
+        if dynamics.config != encoder.config.env_config:
+            raise ValueError("the image model and the dynamics come from different env configs")
+        self.encoder = encoder.eval()
+        self.dynamics = dynamics
+        self.config = dynamics.config
+        self.any_n = False
+
+    @property
+    def action_dim(self) -> int:
+        return self.dynamics.action_dim
+
+    def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.dynamics.rollout(states, actions)
+
+    def predict(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float]:
+        return self.dynamics.predict(state, action)
+
+    def infer(self, frames: np.ndarray) -> np.ndarray:
+        """Frame histories (B, T, H, W, 3) uint8 -> latent states (B, T, n, 4), tracked."""
+        return finite_difference_states(track(encode_frames(self.encoder, frames)))
+
+    def encode(self, frames: np.ndarray) -> np.ndarray:
+        """Single frames (..., H, W, 3) -> untracked slot positions (..., n, 2)."""
+        return encode_frames(self.encoder, frames)
+
+    @torch.inference_mode()
+    def render(self, states: np.ndarray) -> np.ndarray:
+        """States (..., n, >=2) -> frames (..., H, W, 3) uint8 drawn with the learned slot colours."""
+        states = np.asarray(states)
+        lead, n = states.shape[:-2], states.shape[-2]
+        pos = torch.as_tensor(states[..., :2].reshape(-1, n, 2), dtype=torch.float32)
+        enc = self.encoder
+        discs = render_discs(pos, enc.colors(), enc.radius, enc.box_size, enc.config.image_size)
+        img = torch.clamp(discs.sum(1), 0, 1).permute(0, 2, 3, 1)
+        return (img.numpy() * 255 + 0.5).astype(np.uint8).reshape(*lead, *img.shape[1:])
+
+
+class FrameTracker:
+    """Per-environment frame history for acting from pixels: the last two tracked slot
+    positions of each of K environments, from which each new frame's slots are put in
+    order (matched to the constant-velocity prediction) and given finite-difference
+    velocities. With no history (the first frame of an episode) velocities are 0."""
+
+    def __init__(self, model: PixelWorldModel) -> None:
+        self.model = model
+        self.history: list[np.ndarray] = []  # at most two (K, n, 2) arrays, oldest first
+
+    def reset(self) -> None:
+        self.history = []
+
+    def update(self, frames: np.ndarray) -> np.ndarray:
+        """frames (K, H, W, 3) -> states (K, n, 4), and remember them."""
+        pos = self.model.encode(frames)  # (K, n, 2)
+        if self.history and self.history[-1].shape != pos.shape:
+            self.history = []  # a new batch of environments
+        if self.history:
+            prev = self.history[-1]
+            pred = prev if len(self.history) == 1 else 2 * prev - self.history[-2]
+            n = pos.shape[1]
+            if n > 2:  # reorder slots 1.. (the ego is slot 0 by its colour)
+                cost = ((pred[:, 1:, None] - pos[:, None, 1:]) ** 2).sum(-1)  # (K, n-1, n-1)
+                perm = best_permutation(cost) + 1
+                pos = np.concatenate([pos[:, :1], np.take_along_axis(pos, perm[..., None], axis=1)], axis=1)
+            vel = pos - prev
+        else:
+            vel = np.zeros_like(pos)
+        self.history = [*self.history[-1:], pos]
+        return np.concatenate([pos, vel], axis=-1)
+
+
+def load_pixel_model(path: str | os.PathLike, device: str = "cpu") -> PixelWorldModel:
+    """A pixel model from a run directory of ``gnn-agent train --model pixel`` (its ``pixel.json``)."""
+    from .. import load_model
+    from ..training.checkpoint import CheckpointError
+    from ..training.pixel_trainer import load_perception
+
+    path = Path(path)
+    index = path / "pixel.json" if path.is_dir() else path
+    try:
+        meta = json.loads(index.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{index}: no pixel model here ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != "gnn-agent-pixel-model":
+        raise CheckpointError(f"{index}: not a pixel model index")
+    root = index.parent
+    encoder, _ = load_perception(root / meta["perception"])
+    return PixelWorldModel(encoder, load_model(root / meta["dynamics"], device))

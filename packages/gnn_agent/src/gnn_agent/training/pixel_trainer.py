@@ -1,0 +1,241 @@
+"""Training of the pixel world model from frames, actions and rewards alone (docs/pixels.md).
+
+Two stages, each resumable:
+
+1. The image model (:class:`~gnn_agent.models.perception.SlotEncoder`) on single
+   frames, by reconstruction (pixel MSE plus blurred-image terms), into
+   ``OUT/perception`` (``metrics.csv``, ``last.json`` + weights).
+2. The states it infers from every training sequence (tracked positions,
+   finite-difference velocities) become the windows of the state GNN's trainer
+   (:func:`~gnn_agent.training.trainer.train_windows`), with the recorded actions
+   and the rewards as contact labels, into ``OUT/dynamics`` (the GNN's own
+   ``metrics.csv``, checkpoints and ``--resume``).
+
+The training path reads :class:`FrameData` only, which has no states: the true
+states of the test split are loaded separately, by :func:`load_eval_states`,
+for the evaluation rows (aligned position error, swap rate, velocity error),
+and nothing they give feeds back into training or model selection.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
+
+from billiards_env import BilliardsConfig, datasets
+
+from ..models.perception import PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
+from ..options import option, positive_float, positive_int
+from ..storage import atomic_write, sha256_bytes, write_blob, write_json
+from .checkpoint import CheckpointError
+from .data import Windows
+from .pixel_metrics import perception_metrics
+from .trainer import BATCH_SEED_STRIDE, TrainConfig, train_windows
+
+PERCEPTION_FORMAT = "gnn-agent-perception"
+PERCEPTION_VERSION = 1
+PERCEPTION_FIELDS = ["step", "lr", "loss", "test_recon", "pos_err", "pos_rmse", "swap_rate", "vel_err", "vel_err_fd",
+                     "train_seconds"]
+
+
+@dataclass
+class PixelConfig:
+    perception_steps: int = option(1200, "optimizer steps of the image model (stage 1)", positive_int)
+    perception_batch: int = option(32, "frames per image-model step", positive_int)
+    perception_lr: float = option(3e-3, "peak learning rate of the image model (cosine decay)", positive_float)
+    channels: int = option(16, "channels of the image model's CNN", positive_int)
+    eval_every: int = option(300, "image-model steps between evaluations", positive_int)
+    eval_sequences: int = option(10, "test sequences of each perception evaluation", positive_int)
+
+
+@dataclass
+class FrameData:
+    """What the pixel model trains on: frames (N, T, H, W, 3) uint8, actions (N, T, A) with
+    ``actions[:, t]`` leading to frame t, rewards (N, T) -- and no states."""
+
+    images: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    config: BilliardsConfig
+    ball_colors: str = "distinct"
+
+    def contacts(self) -> np.ndarray:
+        return (self.rewards < 0).astype(np.float32)
+
+
+def load_frames(path: str | os.PathLike) -> FrameData:
+    """A split's frames, actions and rewards (its states are dropped here)."""
+    ds = datasets.load(path, images=True)
+    if ds.images is None:
+        raise ValueError(f"{path}: the dataset has no images (generate it without --no-images)")
+    return FrameData(ds.images, ds.actions, ds.rewards[..., 0], ds.config, ds.metadata.get("ball_colors", "distinct"))
+
+
+def load_eval_states(path: str | os.PathLike) -> np.ndarray:
+    """The true states (N, T, n, 4) of a split, for evaluation only."""
+    return datasets.load(path, images=False).states
+
+
+def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
+    """Windows of the states the image model infers from ``data``'s frames. Frame 0 has no
+    finite-difference velocity, so the windows start at frame 1: seq[j] is frame j+1 and
+    the action leading from it to frame j+2 is actions[:, j+2]."""
+    states = infer_states(encoder, data.images)
+    return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
+
+
+def _lr(cfg: PixelConfig, step: int) -> float:
+    return cfg.perception_lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(step / cfg.perception_steps, 1.0))))
+
+
+def _write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, PERCEPTION_FIELDS, restval="", extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(path, buf.getvalue())
+
+
+def save_perception(directory: Path, name: str, encoder: SlotEncoder, state: dict[str, Any]) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in encoder.state_dict().items()}
+    weights, sha = write_blob(directory, name, ".safetensors", save_bytes(tensors))
+    meta = {"format": PERCEPTION_FORMAT, "format_version": PERCEPTION_VERSION, "model": encoder.config.to_dict(),
+            "files": {"weights": weights, "weights_sha256": sha}, "state": state}
+    path = write_json(directory / f"{name}.json", meta)
+    for old in directory.glob(f"{name}-*.safetensors"):
+        if old.name != weights:
+            old.unlink(missing_ok=True)
+    return path
+
+
+def load_perception(path: str | os.PathLike) -> tuple[SlotEncoder, dict[str, Any]]:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "last.json"
+    try:
+        meta = json.loads(path.read_text())
+        if meta.get("format") != PERCEPTION_FORMAT or meta.get("format_version") != PERCEPTION_VERSION:
+            raise CheckpointError(f"{path}: not a perception checkpoint of format {PERCEPTION_VERSION}")
+        encoder = SlotEncoder(PerceptionConfig.from_dict(meta["model"]))
+        weights = meta["files"]["weights"]
+        if Path(weights).name != weights:
+            raise CheckpointError(f"{path}: files.weights must be a file name beside the JSON")
+        data = (path.parent / weights).read_bytes()
+        if sha256_bytes(data) != meta["files"]["weights_sha256"]:
+            raise CheckpointError(f"{path}: weights do not match their hash")
+        encoder.load_state_dict(load_bytes(data))
+    except CheckpointError:
+        raise
+    except (OSError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: unusable perception checkpoint ({exc})") from None
+    return encoder.eval(), meta
+
+
+@torch.no_grad()
+def evaluate_perception(encoder: SlotEncoder, test: FrameData, test_states: np.ndarray | None,
+                        sequences: int) -> dict[str, float]:
+    """Test reconstruction loss, and (with the true states) the perception metrics."""
+    k = min(sequences, test.images.shape[0])
+    frames = test.images[:k, :: max(1, test.images.shape[1] // 10)].reshape(-1, *test.images.shape[2:])
+    _, recon = encoder(torch.as_tensor(frames))
+    out = {"test_recon": float(reconstruction_loss(recon, encoder.to_float(torch.as_tensor(frames))))}
+    if test_states is not None:
+        out.update(perception_metrics(infer_states(encoder, test.images[:k]), test_states[:k]))
+    return out
+
+
+def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelConfig, *,
+                     test_states: np.ndarray | None = None, resume: bool = False, threads: int | None = None,
+                     seed: int = 0, log: Callable[[str], None] = print) -> SlotEncoder:
+    """Stage 1: the image model on ``train``'s frames by reconstruction; evaluation rows on ``test``."""
+    out.mkdir(parents=True, exist_ok=True)
+    if threads:
+        torch.set_num_threads(threads)
+    if resume and (out / "last.json").is_file():
+        encoder, meta = load_perception(out / "last.json")
+        if meta["state"].get("done"):
+            log(f"image model in {out} is trained ({meta['state']['step']} steps); skipping stage 1")
+            return encoder
+        log(f"image model in {out} was interrupted at step {meta['state']['step']}; stage 1 starts again")
+    torch.manual_seed(seed)
+    n_seq, length = train.images.shape[:2]
+    encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
+                                           channels=cfg.channels, image_size=train.images.shape[2]))
+    optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
+    gen = torch.Generator()
+    rows: list[dict[str, Any]] = []
+    t0, losses = time.perf_counter(), []
+    for step in range(cfg.perception_steps):
+        encoder.train()
+        gen.manual_seed(seed * BATCH_SEED_STRIDE + step)
+        seq = torch.randint(0, n_seq, (cfg.perception_batch,), generator=gen).numpy()
+        t = torch.randint(0, length, (cfg.perception_batch,), generator=gen).numpy()
+        frames = torch.as_tensor(train.images[seq, t])
+        for group in optimizer.param_groups:
+            group["lr"] = _lr(cfg, step)
+        _, recon = encoder(frames)
+        loss = reconstruction_loss(recon, encoder.to_float(frames))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(encoder.parameters(), 1.0)
+        optimizer.step()
+        losses.append(loss.item())
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.perception_steps:
+            seconds = time.perf_counter() - t0
+            row = {"step": step + 1, "lr": _lr(cfg, step), "loss": float(np.mean(losses)),
+                   **evaluate_perception(encoder, test, test_states, cfg.eval_sequences),
+                   "train_seconds": round(seconds, 1)}
+            losses = []
+            rows.append(row)
+            _write_rows(out / "metrics.csv", rows)
+            log("perception step {step}: loss {loss:.5f}, test recon {test_recon:.5f}, position error "
+                "{pe:.4f}, swaps {sw:.3f} ({s:.0f} s)".format(step=step + 1, loss=row["loss"],
+                                                                test_recon=row["test_recon"],
+                                                                pe=row.get("pos_err", float("nan")),
+                                                                sw=row.get("swap_rate", float("nan")), s=seconds))
+            save_perception(out, "last", encoder, {"step": step + 1, "done": step + 1 == cfg.perception_steps,
+                                                   "train_config": dataclasses.asdict(cfg), "train_seconds": seconds})
+    return encoder.eval()
+
+
+def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: PixelConfig | None = None,
+                dynamics: TrainConfig | None = None, *, resume: bool = False, progress: bool = True, gifs: int = 2,
+                log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Both stages on ``data_dir/{train,test}.npz`` into ``out_dir``; -> the dynamics' last test
+    row plus ``perception`` (the image model's last evaluation row)."""
+    cfg = cfg or PixelConfig()
+    dynamics = dynamics or TrainConfig(epochs=10, steps_per_epoch=200)
+    dynamics.validate()
+    out, data = Path(out_dir), Path(data_dir)
+    train, test = load_frames(data / "train.npz"), load_frames(data / "test.npz")
+    if train.config != test.config:
+        raise ValueError("train and test splits come from different env configs")
+    test_states = load_eval_states(data / "test.npz")  # evaluation rows only
+    encoder = train_perception(train, test, out / "perception", cfg, test_states=test_states, resume=resume,
+                               threads=dynamics.threads, seed=dynamics.seed, log=log)
+    t0 = time.perf_counter()
+    train_w, test_w = inferred_windows(encoder, train), inferred_windows(encoder, test)
+    log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
+        f"({time.perf_counter() - t0:.0f} s)")
+    result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
+                           resume=resume, progress=progress, gifs=gifs, log=log)
+    rows = list(csv.DictReader(open(out / "perception" / "metrics.csv")))
+    write_json(out / "pixel.json", {"format": "gnn-agent-pixel-model", "format_version": 1,
+                                    "perception": "perception/last.json", "dynamics": "dynamics",
+                                    "ball_colors": train.ball_colors})
+    return {**result, "perception": rows[-1] if rows else {}}

@@ -1,0 +1,244 @@
+"""The pixel world model (docs/pixels.md): hard-mode rendering, slot matching and swap
+rate on constructed cases, training that never reads states, and a pixel policy that
+uses its frame history."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from billiards_env import BilliardsEnv, datasets
+from billiards_env.render import COLORS, ball_colors, draw
+from gnn_agent.models.perception import (
+    PerceptionConfig,
+    SlotEncoder,
+    best_permutation,
+    finite_difference_states,
+    render_discs,
+    track,
+)
+from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
+
+
+# ------------------------------------------------------------------ hard mode
+def _old_draw(positions, radius, box_size, image_size=32):
+    """The renderer as it was before ``colors`` existed (the reference for the default)."""
+    pos = np.asarray(positions, dtype=np.float32)
+    n = pos.shape[-2]
+    px = box_size / image_size
+    centres = (np.arange(image_size, dtype=np.float32) + 0.5) * px
+    dx = centres[:, None] - pos[..., None, :, 0]
+    dy = centres[::-1, None] - pos[..., None, :, 1]
+    dist = np.sqrt(dx[..., None, :, :] ** 2 + dy[..., :, None, :] ** 2)
+    cover = np.clip((radius - dist) * np.float32(1.0 / px) + np.float32(0.5), 0.0, 1.0)
+    frame = cover @ COLORS[np.arange(n) % len(COLORS)]
+    return (np.minimum(frame, 255.0) + 0.5).astype(np.uint8)
+
+
+def test_default_render_unchanged_bit_for_bit():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(1, 9, (5, 9, 2))
+    assert np.array_equal(draw(pos, 1.0, 10.0), _old_draw(pos, 1.0, 10.0))
+    assert np.array_equal(draw(pos, 1.0, 10.0, 32, "distinct"), _old_draw(pos, 1.0, 10.0))
+    env = BilliardsEnv("avoid-discrete", observation_type="pixels")
+    obs, _ = env.reset(seed=3)
+    state = env.world.get_state()
+    assert np.array_equal(obs, _old_draw(state[:, :2], 1.0, 10.0))
+    ds = datasets.generate("avoid-discrete", "random", 2, 5, seed=1)
+    assert "ball_colors" not in ds.metadata
+    assert np.array_equal(ds.images, _old_draw(ds.states[..., :2], 1.0, 10.0))
+
+
+def test_same_colors_hard_mode():
+    colors = ball_colors(6, "same")
+    assert np.array_equal(colors[0], COLORS[0]) and (colors[1:] == colors[1]).all()
+    env = BilliardsEnv("avoid-discrete", observation_type="pixels", ball_colors="same")
+    obs, _ = env.reset(seed=0)
+    # swapping two non-ego balls gives the same frame
+    state = env.world.get_state()
+    swapped = state[[0, 2, 1], :2]
+    assert np.array_equal(obs, draw(swapped, 1.0, 10.0, 32, "same"))
+    assert not np.array_equal(draw(swapped, 1.0, 10.0), draw(state[:, :2], 1.0, 10.0))
+    ds = datasets.generate("avoid-discrete", "random", 2, 4, seed=1, ball_colors="same")
+    assert ds.metadata["ball_colors"] == "same"
+    with pytest.raises(ValueError, match="ball_colors"):
+        BilliardsEnv(ball_colors="grey")
+
+
+def test_torch_renderer_matches_env_renderer():
+    pos = np.array([[[2.0, 3.0], [5.5, 7.25], [8.0, 1.5]]])
+    colors = torch.tensor(COLORS[:3] / 255.0)
+    img = torch.clamp(render_discs(torch.tensor(pos), colors, 1.0, 10.0, 32).sum(1), 0, 1)
+    ref = draw(pos[0], 1.0, 10.0).astype(np.float64) / 255
+    assert np.abs(img[0].permute(1, 2, 0).numpy() - ref).max() < 1 / 255 + 1e-6
+
+
+# ------------------------------------------------------------------ assignment, matching, swaps
+def test_best_permutation_is_exact():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 5):
+        cost = rng.uniform(size=(20, n, n))
+        perm = best_permutation(cost)
+        for c, p in zip(cost, perm):
+            brute = min(itertools.permutations(range(n)), key=lambda q: sum(c[i, q[i]] for i in range(n)))
+            assert np.isclose(c[np.arange(n), p].sum(), c[np.arange(n), list(brute)].sum())
+    cost = np.array([[5.0, 0.0, 9.0], [0.0, 5.0, 9.0], [9.0, 9.0, 0.0]])
+    assert best_permutation(cost).tolist() == [1, 0, 2]
+
+
+def _sequences(n_seq=6, t=30, n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    pos = np.cumsum(rng.normal(0, 0.1, (n_seq, t, n, 2)), axis=1) + rng.uniform(2, 8, (n_seq, 1, n, 2))
+    return finite_difference_states(pos)
+
+
+def test_matching_and_swap_rate_known_answers():
+    true = _sequences()
+    perm = [2, 0, 1]
+    pred = true[:, :, perm].copy()  # slots are the balls in another order: no error, no swap
+    m = perception_metrics(pred, true)
+    assert m["pos_err"] < 1e-12 and m["swap_rate"] == 0.0
+    assert (match_sequences(pred[..., :2], true[..., :2]) == np.argsort(perm)).all()
+    # swap slots 1 and 2 from frame 15 on in sequences 0 and 3: 2 of 6 sequences swapped
+    swapped = pred.copy()
+    for i in (0, 3):
+        swapped[i, 15:, [1, 2]] = swapped[i, 15:, [2, 1]]
+    m = perception_metrics(swapped, true)
+    assert m["swap_rate"] == pytest.approx(2 / 6)
+    assert m["pos_err"] > 0.1
+    # a constant offset of 0.03 in x: the error is 0.03, no swaps
+    off = pred.copy()
+    off[..., 0] += 0.03
+    m = perception_metrics(off, true)
+    assert m["pos_err"] == pytest.approx(0.03) and m["swap_rate"] == 0.0
+
+
+def test_track_undoes_per_frame_shuffles():
+    true = _sequences(n=4)
+    rng = np.random.default_rng(1)
+    shuffled = true[..., :2].copy()
+    for i in range(shuffled.shape[0]):
+        for t in range(shuffled.shape[1]):
+            shuffled[i, t, 1:] = shuffled[i, t, 1 + rng.permutation(3)]
+    tracked = track(shuffled)
+    m = perception_metrics(finite_difference_states(tracked), true)
+    assert m["swap_rate"] == 0.0 and m["pos_err"] < 1e-12
+    assert perception_metrics(finite_difference_states(shuffled), true)["swap_rate"] > 0.5
+
+
+# ------------------------------------------------------------------ training reads no states
+def _tiny_data(tmp_path):
+    for split, n in (("train", 4), ("test", 2)):
+        ds = datasets.generate("avoid-discrete", "monte-carlo", n, 12, seed=0, split=split)
+        datasets.save(ds, tmp_path / f"{split}.npz")
+    return tmp_path
+
+
+def _train_tiny(data, out, monkeypatch=None):
+    from gnn_agent.training import TrainConfig
+    from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
+
+    cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4)
+    dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1)
+    return train_pixel(data, out, cfg, dyn, progress=False, gifs=0, log=lambda s: None)
+
+
+def _weights(out):
+    from gnn_agent.models.pixel import load_pixel_model
+
+    model = load_pixel_model(out)
+    return [p.detach().clone() for p in [*model.encoder.parameters(), *model.dynamics.net.parameters()]]
+
+
+def test_pixel_training_never_reads_states(tmp_path, monkeypatch):
+    data = _tiny_data(tmp_path / "data")
+    _train_tiny(data, tmp_path / "real")
+    reference = _weights(tmp_path / "real")
+
+    from gnn_agent.training import pixel_trainer
+
+    real_load = datasets.load
+
+    def garbage_states(path, *, images=True):
+        ds = real_load(path, images=images)
+        ds.states = np.full_like(ds.states, np.nan)
+        ds.initial_states = None if ds.initial_states is None else np.full_like(ds.initial_states, 1e6)
+        return ds
+
+    monkeypatch.setattr(pixel_trainer.datasets, "load", garbage_states)
+    result = _train_tiny(data, tmp_path / "garbage")
+    monkeypatch.undo()
+    garbage = _weights(tmp_path / "garbage")
+    assert all(torch.equal(a, b) for a, b in zip(reference, garbage))
+    assert np.isnan(float(result["perception"]["pos_err"]))  # the states only reach the evaluation rows
+
+
+# ------------------------------------------------------------------ the policy keeps its history
+class _StubModel:
+    """encode() returns the positions hidden in a frame's first pixels (for the test)."""
+
+    any_n = False
+
+    def __init__(self):
+        from billiards_env import get_config
+
+        self.config = get_config("avoid-discrete")
+
+    @property
+    def action_dim(self):
+        return 9
+
+    def encode(self, frames):
+        return frames[:, 0, :6, 0].reshape(-1, 3, 2).astype(np.float64) / 10
+
+
+class _RecordingPlanner:
+    def __init__(self):
+        self.seen = []
+
+    def reset(self):
+        pass
+
+    def plan(self, states):
+        self.seen.append(states.copy())
+        return np.zeros((len(states), 9))
+
+
+def _frame(positions):
+    f = np.zeros((32, 32, 3), np.uint8)
+    f[0, :6, 0] = (np.asarray(positions) * 10).ravel()
+    return f
+
+
+def test_pixel_policy_uses_frame_history():
+    from gnn_agent.policies import PixelMPCPolicy
+
+    planner = _RecordingPlanner()
+    policy = PixelMPCPolicy(_StubModel(), planner)
+    p0, p1 = [[2, 2], [5, 5], [8, 8]], [[2.5, 2], [5, 5.5], [8, 7.5]]
+    policy.reset()
+    policy.predict(_frame(p0))
+    policy.predict(_frame(p1))
+    velocity = planner.seen[-1][0, :, 2:]
+    assert np.allclose(velocity, np.subtract(p1, p0))
+    # the same frame without the history: zero velocity, a different state for the planner
+    policy.reset()
+    policy.predict(_frame(p1))
+    assert np.allclose(planner.seen[-1][0, :, 2:], 0.0)
+    # identities follow the history: a frame whose slots 1 and 2 come out swapped is put back in order
+    policy.reset()
+    policy.predict(_frame(p0))
+    policy.predict(_frame([p1[0], p1[2], p1[1]]))
+    assert np.allclose(planner.seen[-1][0, :, :2], p1)
+
+
+def test_encoder_shapes():
+    from billiards_env import get_config
+
+    enc = SlotEncoder(PerceptionConfig(env=get_config("avoid-discrete").to_dict(), channels=4))
+    pos, recon = enc(torch.zeros(2, 32, 32, 3, dtype=torch.uint8))
+    assert pos.shape == (2, 3, 2) and recon.shape == (2, 3, 32, 32)
+    assert ((pos >= 0) & (pos <= 10)).all()
