@@ -44,6 +44,10 @@ class PerceptionConfig:
     n_slots: int = 3
     channels: int = 16
     image_size: int = 32
+    #: half side (pixels) of the window around a heatmap's peak that the spatial softmax
+    #: runs over; 0: the whole frame. A window picks one of two identical balls instead
+    #: of averaging them (their midpoint) and does not break ties by a fixed rule.
+    window: int = 0
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -58,10 +62,11 @@ class PerceptionConfig:
             raise ValueError(f"not a perception config: {data!r}")
         config = cls(**data)
         env = config.env_config
-        for name in ("n_slots", "channels", "image_size"):
+        for name in ("n_slots", "channels", "image_size", "window"):
             value = getattr(config, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 1024:
-                raise ValueError(f"{name} must be an int in [1, 1024], got {value!r}")
+            low = 0 if name == "window" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 1024:
+                raise ValueError(f"{name} must be an int in [{low}, 1024], got {value!r}")
         if config.n_slots != env.n_balls:
             raise ValueError(f"n_slots {config.n_slots} differs from the env's {env.n_balls} balls")
         return config
@@ -119,8 +124,14 @@ class SlotEncoder(nn.Module):
         xs = centres[None, :].expand(size, size)
         ys = centres.flip(0)[:, None].expand(size, size)
         self.register_buffer("grid", torch.stack([xs, ys], -1).reshape(-1, 2))  # (H W, 2) box units
+        rows, cols = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+        self.register_buffer("pixel_rc", torch.stack([rows, cols], -1).reshape(-1, 2), persistent=False)
         lin = torch.linspace(-1, 1, size)
         self.register_buffer("coords", torch.stack([lin[None, :].expand(size, size), lin[:, None].expand(size, size)]))
+
+        #: the trainer turns the window off for its first steps (a peak far from every ball
+        #: gets no gradient toward one through a window)
+        self.windowed = True
 
     def colors(self) -> torch.Tensor:
         return torch.cat([self.ego_color[None], torch.sigmoid(self.color_logits)])
@@ -142,8 +153,12 @@ class SlotEncoder(nn.Module):
         positions, drawn = [], []
         scale = torch.exp(self.log_temperature)
         for k in range(self.config.n_slots):
-            maps = self.cnn(torch.cat([residual, image, coords], 1))[:, k].reshape(b, -1)
-            weights = torch.softmax(maps * scale, dim=-1)
+            maps = self.cnn(torch.cat([residual, image, coords], 1))[:, k].reshape(b, -1) * scale
+            if self.config.window > 0 and self.windowed:
+                peak = self.pixel_rc[maps.detach().argmax(-1)]  # (B, 2)
+                near = ((self.pixel_rc[None] - peak[:, None]).abs() <= self.config.window).all(-1)
+                maps = maps.masked_fill(~near, float("-inf"))
+            weights = torch.softmax(maps, dim=-1)
             pos = weights @ self.grid  # (B, 2)
             disc = render_discs(pos[:, None], colors[k : k + 1], self.radius, self.box_size, self.config.image_size)[:, 0]
             residual = residual - disc

@@ -39,7 +39,7 @@ from safetensors.torch import save as save_bytes
 from billiards_env import BilliardsConfig, datasets
 
 from ..models.perception import PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
-from ..options import option, positive_float, positive_int
+from ..options import nonnegative_float, nonnegative_int, option, positive_float, positive_int
 from ..storage import atomic_write, sha256_bytes, write_blob, write_json
 from .checkpoint import CheckpointError
 from .data import Windows
@@ -58,6 +58,10 @@ class PixelConfig:
     perception_batch: int = option(32, "frames per image-model step", positive_int)
     perception_lr: float = option(3e-3, "peak learning rate of the image model (cosine decay)", positive_float)
     channels: int = option(16, "channels of the image model's CNN", positive_int)
+    window: int = option(4, "half side (pixels) of the spatial softmax's window around each heatmap's peak "
+                         "(0: the whole frame)", nonnegative_int)
+    window_from: float = option(0.5, "fraction of the image-model steps after which the window is used",
+                                nonnegative_float)
     eval_every: int = option(300, "image-model steps between evaluations", positive_int)
     eval_sequences: int = option(10, "test sequences of each perception evaluation", positive_int)
 
@@ -175,13 +179,15 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
     torch.manual_seed(seed)
     n_seq, length = train.images.shape[:2]
     encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
-                                           channels=cfg.channels, image_size=train.images.shape[2]))
+                                           channels=cfg.channels, image_size=train.images.shape[2],
+                                           window=cfg.window))
     optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
     gen = torch.Generator()
     rows: list[dict[str, Any]] = []
     t0, losses = time.perf_counter(), []
     for step in range(cfg.perception_steps):
         encoder.train()
+        encoder.windowed = step >= cfg.window_from * cfg.perception_steps
         gen.manual_seed(seed * BATCH_SEED_STRIDE + step)
         seq = torch.randint(0, n_seq, (cfg.perception_batch,), generator=gen).numpy()
         t = torch.randint(0, length, (cfg.perception_batch,), generator=gen).numpy()
@@ -196,6 +202,7 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
         optimizer.step()
         losses.append(loss.item())
         if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.perception_steps:
+            encoder.windowed = True
             seconds = time.perf_counter() - t0
             row = {"step": step + 1, "lr": _lr(cfg, step), "loss": float(np.mean(losses)),
                    **evaluate_perception(encoder, test, test_states, cfg.eval_sequences),

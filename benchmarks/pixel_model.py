@@ -1,0 +1,96 @@
+"""Figures of a pixel world model on held-out sequences (docs/pixels.md).
+
+    python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--windows 200]
+
+Perception (the image model alone, tracked): aligned position error after the
+per-sequence matching on the first frames, identity-swap rate, finite-difference
+velocity error. Prediction: 1/5/10-step position RMSE of pixel-model rollouts from
+inferred states against the true states, beside the state GNN (the shipped model of
+the action mode, or --state-model) rolled out from the true states of the same
+windows, and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
+baseline's. True states are read for scoring only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from billiards_env import datasets
+from gnn_agent import load_model, load_pretrained
+from gnn_agent.models.pixel import load_pixel_model
+from gnn_agent.training.metrics import constant_velocity
+from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", required=True, help="run directory of `gnn-agent train --model pixel`")
+    ap.add_argument("--data", required=True, help="dataset directory (its test.npz) or a .npz")
+    ap.add_argument("--sequences", type=int, default=50)
+    ap.add_argument("--windows", type=int, default=200, help="10-step windows for the prediction figures")
+    ap.add_argument("--state-model", help="state GNN checkpoint (default: the shipped one of the action mode)")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    path = Path(args.data) / "test.npz" if Path(args.data).is_dir() else Path(args.data)
+    ds = datasets.load(path)
+    model = load_pixel_model(args.model)
+    k = min(args.sequences, ds.n_sequences)
+    t0 = time.perf_counter()
+    inferred = model.infer(ds.images[:k])
+    seconds = time.perf_counter() - t0
+    true = ds.states[:k]
+    m = perception_metrics(inferred, true)
+    colors = ds.metadata.get("ball_colors", "distinct")
+    print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s")
+    print("| figure | value | target |\n|---|---|---|")
+    print(f"| aligned position error (box units) | {m['pos_err']:.4f} (RMSE {m['pos_rmse']:.4f}) | <= 0.05 |")
+    print(f"| identity-swap rate (sequences) | {m['swap_rate']:.3f} | <= 0.01 |")
+    print(f"| finite-difference velocity error vs true velocity | {m['vel_err']:.4f} | <= 0.05 |")
+    print(f"| ... vs the true positions' finite difference | {m['vel_err_fd']:.4f} | |")
+    floor = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
+    print(f"| floor: true positions' finite difference vs true velocity | {floor:.4f} | |")
+
+    # prediction: windows starting at frame t >= 1 (a finite-difference velocity exists)
+    h = 10
+    rng = np.random.default_rng(0)
+    seq = rng.integers(0, k, args.windows)
+    start = rng.integers(1, ds.length - h, args.windows)
+    perm = match_sequences(inferred[..., :2], true[..., :2])  # ball i is slot perm[i]
+    aligned = np.take_along_axis(inferred, perm[:, None, :, None], axis=2)
+    s0 = aligned[seq, start]
+    acts = np.stack([ds.actions[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)])
+    target = np.stack([true[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)])
+    pred, _ = model.rollout(s0, acts)
+    state_gnn = load_model(args.state_model) if args.state_model else load_pretrained(f"avoid-{ds.config.action_mode}")
+    pred_state, _ = state_gnn.rollout(true[seq, start], acts)
+
+    def rmse(p):
+        return np.sqrt(((p[..., :2] - target[..., :2]) ** 2).sum(-1).mean(axis=(0, 2)))
+
+    rp, rs = rmse(pred), rmse(pred_state)
+    cv = constant_velocity(torch.as_tensor(s0), h, ds.config).numpy()
+    rc = rmse(cv)
+    print(f"\nprediction: {args.windows} windows of {h} steps from {k} test sequences")
+    print("| steps | pixel model RMSE | state GNN RMSE (true start) | ratio | constant velocity (inferred start) |")
+    print("|---|---|---|---|---|")
+    for j in (1, 5, 10):
+        print(f"| {j} | {rp[j - 1]:.4f} | {rs[j - 1]:.4f} | {rp[j - 1] / rs[j - 1]:.2f} | {rc[j - 1]:.4f} |")
+    frames = np.stack([ds.images[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)]).astype(np.float64) / 255
+    # the rendered rollout, its slots back in the model's own order
+    inv = np.argsort(perm[seq], axis=1)
+    own = np.take_along_axis(pred, inv[:, None, :, None], axis=2)
+    own_cv = np.take_along_axis(cv, inv[:, None, :, None], axis=2)
+    mse = ((model.render(own).astype(np.float64) / 255 - frames) ** 2).mean(axis=(0, 2, 3, 4))
+    mse_cv = ((model.render(own_cv).astype(np.float64) / 255 - frames) ** 2).mean(axis=(0, 2, 3, 4))
+    print(f"\n10-step frame MSE: pixel model {mse[-1]:.5f}, constant velocity {mse_cv[-1]:.5f} "
+          f"(1-step {mse[0]:.5f} / {mse_cv[0]:.5f})")
+
+
+if __name__ == "__main__":
+    main()
