@@ -48,7 +48,7 @@ from .trainer import BATCH_SEED_STRIDE, TrainConfig, train_windows
 
 PERCEPTION_FORMAT = "gnn-agent-perception"
 PERCEPTION_VERSION = 1
-PERCEPTION_FIELDS = ["step", "lr", "loss", "test_recon", "pos_err", "pos_rmse", "swap_rate", "vel_err", "vel_err_fd",
+PERCEPTION_FIELDS = ["step", "lr", "loss", "test_recon", "pos_err", "pos_rmse", "swap_rate", "vel_err", "vel_err_fd", "sequences",
                      "train_seconds"]
 
 
@@ -239,10 +239,12 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     train_w, test_w = inferred_windows(encoder, train), inferred_windows(encoder, test)
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
         f"({time.perf_counter() - t0:.0f} s)")
-    result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
-                           resume=resume, progress=progress, gifs=gifs, log=log)
-    rows = list(csv.DictReader(open(out / "perception" / "metrics.csv")))
+    # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
     write_json(out / "pixel.json", {"format": "gnn-agent-pixel-model", "format_version": 1,
                                     "perception": "perception/last.json", "dynamics": "dynamics",
                                     "ball_colors": train.ball_colors})
+    result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
+                           resume=resume, progress=progress, gifs=gifs, log=log)
+    with open(out / "perception" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
     return {**result, "perception": rows[-1] if rows else {}}
