@@ -242,3 +242,20 @@ def test_encoder_shapes():
     pos, recon = enc(torch.zeros(2, 32, 32, 3, dtype=torch.uint8))
     assert pos.shape == (2, 3, 2) and recon.shape == (2, 3, 32, 32)
     assert ((pos >= 0) & (pos <= 10)).all()
+
+
+def test_windowed_softmax_picks_one_of_two_identical_peaks():
+    from billiards_env import get_config
+
+    class TwoPeaks(torch.nn.Module):
+        def forward(self, x):
+            maps = torch.zeros(x.shape[0], 3, 32, 32)
+            maps[:, :, 10, 5] = maps[:, :, 10, 25] = 10.0
+            return maps
+
+    env = get_config("avoid-discrete").to_dict()
+    for window, expect_x in ((0, 15.5 * 10 / 32), (4, 5.5 * 10 / 32)):
+        enc = SlotEncoder(PerceptionConfig(env=env, channels=4, window=window))
+        enc.cnn = TwoPeaks()
+        pos, _ = enc(torch.zeros(1, 32, 32, 3, dtype=torch.uint8))
+        assert pos[0, 1, 0].item() == pytest.approx(expect_x, abs=1e-3)
