@@ -44,8 +44,8 @@ class PerceptionConfig:
     n_slots: int = 3
     channels: int = 16
     image_size: int = 32
-    #: half side (pixels) of the window around a heatmap's peak that the spatial softmax
-    #: runs over; 0: the whole frame. A window picks one of two identical balls instead
+    #: half side (pixels) of the window, centred where the heatmap's softmax mass is largest,
+    #: that the spatial softmax runs over; 0: the whole frame. A window picks one of two identical balls instead
     #: of averaging them (their midpoint) and does not break ties by a fixed rule.
     window: int = 0
 
@@ -155,7 +155,12 @@ class SlotEncoder(nn.Module):
         for k in range(self.config.n_slots):
             maps = self.cnn(torch.cat([residual, image, coords], 1))[:, k].reshape(b, -1) * scale
             if self.config.window > 0 and self.windowed:
-                peak = self.pixel_rc[maps.detach().argmax(-1)]  # (B, 2)
+                # the window's centre: where a window holds the most softmax mass (robust to
+                # a one-pixel spike; between two equal balls, the one with more mass)
+                size, w = self.config.image_size, self.config.window
+                mass = torch.softmax(maps.detach(), -1).reshape(b, 1, size, size)
+                mass = nn.functional.avg_pool2d(mass, 2 * w + 1, stride=1, padding=w, count_include_pad=False)
+                peak = self.pixel_rc[mass.reshape(b, -1).argmax(-1)]  # (B, 2)
                 near = ((self.pixel_rc[None] - peak[:, None]).abs() <= self.config.window).all(-1)
                 maps = maps.masked_fill(~near, float("-inf"))
             weights = torch.softmax(maps, dim=-1)
