@@ -206,7 +206,7 @@ def _add_evaluate(sub) -> None:
     add_options(ev, MCTSConfig, ("expansions", "rollout_steps"))
     ev.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev.add_argument("--ppo-model", help="policy.json of a PPO run (needed by --policy ppo; default: none)")
-    ev.add_argument("--pixel-model", help="run directory of `train --model pixel` (needed by --policy pixel-mpc)")
+    ev.add_argument("--pixel-model", help="run directory of `train --model pixel` (needed by --policy pixel-mpc; default: none)")
     ev.add_argument("--ball-colors", default="distinct", choices=["distinct", "same"],
                     help="colours of the pixel observations ('same': hard mode)")
     _episode_options(ev, "reports/evaluate")
