@@ -75,7 +75,7 @@ class BilliardsEnv(gym.Env):
       normal velocity is negated at every touch, also while it already moves away,
       and the ego moves one substep before its contacts are tested, so a ball can
       sink into the ego and flip back and forth inside it: measured with uniform
-      random actions, 4.5% of continuous 100-step episodes overlap by more than 0.1
+      random actions, 3.3% of continuous 100-step episodes overlap by more than 0.1
       and single contacts last up to thousands of steps in long episodes. The
       elastic rule reflects a ball only while it approaches the ego and tests
       contacts before the ego moves, so no ball overlaps the ego by more than one

@@ -107,20 +107,11 @@ class BilliardsParallelEnv(ParallelEnv):
 
     ## Version History
 
-    * v1 (``billiards_v1``): ``contact_rule="elastic"``. Under STOVE's rule a ball's
-      normal velocity is negated at every touch, also while it already moves away,
-      and the ego moves one substep before its contacts are tested, so a ball can
-      sink into the ego and flip back and forth inside it: measured with uniform
-      random actions, 4.5% of continuous 100-step episodes overlap by more than 0.1
-      and single contacts last up to thousands of steps in long episodes. The
-      elastic rule reflects a ball only while it approaches the ego and tests
-      contacts before the ego moves, so no ball overlaps the ego by more than one
-      substep of travel and nothing locks (docs/contact-rules.md has the figures).
-    * v0 (``billiards_v0``): the paper's environment, STOVE's contact rule, kept bit for
-      bit for reproducing the paper and STOVE. Since billiards-env 0.2 a reset
-      state that overlaps, reaches into a wall or exceeds ``max_speed`` is refused
-      (``InvalidStateError``), and starts are drawn as STOVE draws them (the whole
-      configuration again until no pair overlaps).
+    * v1 (``billiards_v1``): ``contact_rule="elastic"``, so no ball stays inside
+      the ego; the reasons and figures are in :class:`BilliardsEnv`'s Version
+      History and docs/contact-rules.md.
+    * v0 (``billiards_v0``): the paper's environment, STOVE's contact rule, kept
+      bit for bit (bad reset states refused and STOVE's start sampler since 0.2).
 
     ## Arguments
 
