@@ -108,3 +108,50 @@ def test_ppo_resume_continues_from_the_interrupted_checkpoint(tmp_path, monkeypa
     assert PPO.load(tmp_path / "final.zip").train_seconds == pytest.approx(meta["train_seconds"])
     assert not (tmp_path / "interrupted.zip").exists()  # superseded by final.zip
     assert ppo.latest_checkpoint(tmp_path) == tmp_path / "final.zip"
+
+
+def test_ppo_from_pixels_replays_the_frame_stack_of_training(tmp_path, monkeypatch):
+    """PPO on 4 stacked 32x32 frames: the exported policy keeps the same frame history as SB3's
+    VecFrameStack did (zeros before an episode's first frame) and gives the same action
+    distribution as the SB3 model on it, frame by frame, across an episode boundary."""
+    import tempfile
+
+    import torch
+    from stable_baselines3 import PPO as SB3PPO
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3's default logger makes SB3-<date> folders
+
+    path = train_ppo("avoid-discrete", 128, tmp_path, n_envs=1, eval_freq=10_000, progress=False,
+                     ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1}, observation="pixels")
+    assert not list(temp.glob("SB3-*"))  # training logs nothing unless asked (tensorboard)
+    meta = json.loads(path.read_text())
+    assert (meta["observation"], meta["obs_shape"], meta["frame_stack"]) == ("pixels", [12, 32, 32], 4)
+    ours = PPOPolicy(path)
+    assert ours.observation_type == "pixels"
+    sb3 = SB3PPO.load(tmp_path / "final.zip", device="cpu")
+    venv = ppo.make_vec_env("avoid-discrete", 1, seed=3, observation="pixels")  # the training wrappers
+
+    def logits(policy, stacked):  # stacked: (1, 32, 32, 12) as VecFrameStack gives it
+        with torch.no_grad():
+            obs, _ = policy.obs_to_tensor(stacked)
+            return policy.get_distribution(obs).distribution.logits.numpy()
+
+    stacked, ours_frames, ends = venv.reset(), [], 0
+    ours.reset()
+    for _ in range(130):  # an episode is 100 steps: the stack restarts once
+        action, _ = ours.predict(stacked[0, ..., -3:])  # the newest frame only
+        ours_frames.append(ours.frames.copy())
+        np.testing.assert_array_equal(ours.frames, stacked)
+        np.testing.assert_allclose(logits(ours.policy, ours.frames), logits(sb3.policy, stacked), atol=1e-5)
+        stacked, _, done, _ = venv.step(np.array([action]))
+        if done[0]:
+            ends += 1
+            ours.reset()
+    assert ends == 1 and not ours_frames[0][..., :9].any() and ours_frames[5][..., :9].any()
+    venv.close()
+    result = run_episodes(ours, "avoid-discrete", 2, seed=0, batch=2, steps=5)  # pixel envs, from the policy
+    assert result.rates.shape == (2,)
+    with pytest.raises(ValueError, match="unknown observation"):
+        ppo.make_vec_env("avoid-discrete", 1, observation="rgb")

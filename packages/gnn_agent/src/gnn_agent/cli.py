@@ -110,7 +110,8 @@ def cmd_ppo_train(args: argparse.Namespace) -> int:
     require("ppo")
     path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
                      ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
-                     tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume)
+                     tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume,
+                     observation=args.observation)
     print(f"PPO policy: {path}")
     return 0
 
@@ -214,12 +215,16 @@ def _add_evaluate(sub) -> None:
 
 
 def _add_ppo(sub) -> None:
+    from .baselines.ppo import OBSERVATIONS
+
     ppo = sub.add_parser("ppo", help="the PPO baseline (stable-baselines3)")
     ppo_sub = ppo.add_subparsers(dest="ppo_command", required=True)
     pt = ppo_sub.add_parser("train", help="train PPO on the Gymnasium view")
     pt.add_argument("--preset", default="avoid-continuous", choices=AVOID_PRESETS, help="env preset")
     pt.add_argument("--timesteps", type=positive_int, default=100_000, help="env steps in all (with --resume too)")
     pt.add_argument("--envs", type=positive_int, default=2, help="SubprocVecEnv workers")
+    pt.add_argument("--observation", default="state", choices=OBSERVATIONS,
+                    help="what PPO sees: ball states (MlpPolicy) or the 32x32 frames, 4 stacked (CnnPolicy, SmallCNN)")
     pt.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES), help="script of the other balls")
     pt.add_argument("--eval-freq", type=positive_int, default=10_000, help="env steps between evaluations")
     pt.add_argument("--checkpoint-freq", type=positive_int, default=50_000, help="env steps between SB3 checkpoints")

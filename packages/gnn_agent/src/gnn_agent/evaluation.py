@@ -35,8 +35,6 @@ EVAL_SEED_OFFSET = 10_000
 EPISODES = 100
 #: the policies ``evaluate`` knows by name
 POLICIES = ("gnn-mpc", "gt-mpc", "random", "ppo", "pixel-mpc")
-#: the policies that act from pixel observations
-PIXEL_POLICIES = ("pixel-mpc",)
 #: the planners of the MPC policies, with the config each takes
 PLANNERS: dict[str, type] = {"cem": CEMConfig, "mcts": MCTSConfig}
 
@@ -91,14 +89,17 @@ def run_episodes(
     horizon: int | None = None,
     label: str | None = None,
     progress: Callable[[int], None] | None = None,
-    observation_type: str = "state",
+    observation_type: str | None = None,
     ball_colors: str = "distinct",
 ) -> EvalResult:
     """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the video frames of episode 0
     (:func:`billiards_env.render.video_frames`, labelled ``label``, by default the method, the
     horizon and the seed). Batches of ``batch`` episodes run in lockstep; ``progress`` is called after every
     lockstep step with the number of env steps it took (the batch's size). ``observation_type`` and
-    ``ball_colors`` go to the envs (pixels for pixel policies)."""
+    ``ball_colors`` go to the envs; by default the observation is the policy's ``observation_type``
+    attribute (pixel policies have one), else states."""
+    if observation_type is None:
+        observation_type = getattr(policy, "observation_type", "state")
     envs = [BilliardsEnv(preset, ball_policy=ball_policy, observation_type=observation_type, ball_colors=ball_colors)
             for _ in range(min(batch, episodes))]
     rates: list[float] = []
@@ -271,7 +272,6 @@ def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[in
             bar = _progress_bar(episodes * MAX_EPISODE_STEPS, f"{method} H={h or '-'}") if progress else None
             res = run_episodes(policy, preset, episodes, seed, batch=batch, ball_policy=ball_policy, record=gifs,
                                method=method, horizon=h, progress=bar.update if bar else None,
-                               observation_type="pixels" if method in PIXEL_POLICIES else "state",
                                ball_colors=ball_colors)
             if bar:
                 bar.close()

@@ -64,6 +64,9 @@ class PixelMPCPolicy(MPCPolicy):
     :class:`~gnn_agent.models.pixel.FrameTracker`), infers the latent states from it and plans
     on them; :meth:`reset` (at each episode start) clears it."""
 
+    #: what the evaluation feeds this policy (:func:`gnn_agent.evaluation.run_episodes`)
+    observation_type = "pixels"
+
     def __init__(self, model, planner: str | Any = "cem", seed: int | None = 0, **kwargs: Any):
         from .models.pixel import FrameTracker
 

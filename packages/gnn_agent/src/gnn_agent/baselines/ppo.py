@@ -1,4 +1,7 @@
-"""PPO from stable-baselines3 on the Gymnasium view (state observations, flattened).
+"""PPO from stable-baselines3 on the Gymnasium view: state observations (flattened,
+``MlpPolicy``) or pixels (``observation="pixels"``: the env's 32x32x3 frames, ``CnnPolicy``
+with :class:`~gnn_agent.baselines.cnn.SmallCNN`, the model-free baseline STOVE compared
+against).
 
 Training runs ``n_envs`` environments in subprocesses (``SubprocVecEnv``),
 evaluates with ``EvalCallback`` (best model and ``evaluations.npz`` in the run
@@ -35,13 +38,28 @@ POLICY_FORMAT = "gnn-agent-ppo-policy"
 POLICY_FORMAT_VERSION = 2
 
 
-def _env_factory(preset: str, seed: int, ball_policy: str):
+#: what PPO observes: the ball states (flattened) or the rendered frames
+OBSERVATIONS = ("state", "pixels")
+#: frames PPO from pixels sees at once (SB3's ``VecFrameStack``): one frame shows no velocity
+FRAME_STACK = 4
+#: PPO's settings unless ``ppo_kwargs`` says otherwise (``n_steps``: per env). Pixels: as states,
+#: with rl-baselines3-zoo's Atari PPO settings for images (4 epochs, learning rate 2.5e-4, clip 0.1,
+#: entropy 0.01; constant rates here)
+PPO_DEFAULTS: dict[str, dict[str, Any]] = {
+    "state": {"n_steps": 1024, "batch_size": 256},
+    "pixels": {"n_steps": 1024, "batch_size": 256, "n_epochs": 4, "learning_rate": 2.5e-4, "clip_range": 0.1,
+               "ent_coef": 0.01},
+}
+
+
+def _env_factory(preset: str, seed: int, ball_policy: str, observation: str = "state"):
     def make():
         from stable_baselines3.common.monitor import Monitor
 
         import billiards_env  # noqa: F401  (registers the ids in a subprocess)
 
-        env = Monitor(gym.wrappers.FlattenObservation(gym.make(PRESET_IDS[preset], ball_policy=ball_policy)))
+        env = gym.make(PRESET_IDS[preset], ball_policy=ball_policy, observation_type=observation)
+        env = Monitor(gym.wrappers.FlattenObservation(env) if observation == "state" else env)
         env.reset(seed=seed)
         env.action_space.seed(seed)
         return env
@@ -49,13 +67,20 @@ def _env_factory(preset: str, seed: int, ball_policy: str):
     return make
 
 
-def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str = "passive"):
+def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str = "passive", observation: str = "state"):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if preset not in PRESET_IDS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESET_IDS)}")
-    fns = [_env_factory(preset, seed + i, ball_policy) for i in range(n_envs)]
-    return SubprocVecEnv(fns, start_method="spawn") if n_envs > 1 else DummyVecEnv(fns)
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"unknown observation {observation!r}; choose one of {list(OBSERVATIONS)}")
+    fns = [_env_factory(preset, seed + i, ball_policy, observation) for i in range(n_envs)]
+    venv = SubprocVecEnv(fns, start_method="spawn") if n_envs > 1 else DummyVecEnv(fns)
+    if observation == "pixels":
+        from stable_baselines3.common.vec_env import VecFrameStack
+
+        venv = VecFrameStack(venv, FRAME_STACK, channels_order="last")
+    return venv
 
 
 class _Clock:
@@ -71,7 +96,8 @@ class _Clock:
         return self.before + time.perf_counter() - self.t0
 
 
-def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock, eval_env, *, n_envs: int,
+def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock, eval_env, *, observation: str,
+               n_envs: int,
                eval_freq: int, eval_episodes: int, checkpoint_freq: int, progress: bool, snapshots) -> list:
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
@@ -105,7 +131,7 @@ def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock
 
         def _export_due(self) -> None:
             while self.todo and self.num_timesteps >= self.todo[0]:
-                export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset,
+                export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset, observation=observation,
                               timesteps=int(self.num_timesteps), train_seconds=clock.seconds())
                 self.todo.pop(0)
 
@@ -129,20 +155,41 @@ def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock
     ]
 
 
+def _policy(observation: str) -> tuple[str, dict[str, Any]]:
+    """SB3's policy name and ``policy_kwargs`` for an observation (one source for training and loading)."""
+    if observation == "pixels":
+        from .cnn import SmallCNN
+
+        return "CnnPolicy", {"features_extractor_class": SmallCNN}
+    return "MlpPolicy", {}
+
+
+def _quiet(model):
+    """No SB3 log output at all: SB3's default logger (``configure(None)``) makes an empty
+    ``SB3-<date>`` folder in the temp directory on every ``learn``."""
+    from stable_baselines3.common.logger import Logger
+
+    if model.tensorboard_log is None:
+        model.set_logger(Logger(None, []))
+    return model
+
+
 def _load_or_create(out: Path, venv, *, seed: int, resume: bool, tensorboard: bool, progress: bool,
-                    ppo_kwargs: dict[str, Any] | None):
+                    ppo_kwargs: dict[str, Any] | None, observation: str = "state"):
     """-> (model, seconds of training it carries): the newest checkpoint with ``resume``, else a new PPO."""
     from stable_baselines3 import PPO
 
     log_dir = str(out / "tensorboard") if tensorboard else None
     latest = latest_checkpoint(out) if resume else None
     if latest is None:
-        kwargs = {"n_steps": 1024, "batch_size": 256, **(ppo_kwargs or {})}
-        return PPO("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs), 0.0
+        name, policy_kwargs = _policy(observation)
+        kwargs = {**PPO_DEFAULTS[observation], **(ppo_kwargs or {})}
+        kwargs["policy_kwargs"] = {**policy_kwargs, **kwargs.get("policy_kwargs", {})}
+        return _quiet(PPO(name, venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs)), 0.0
     model = PPO.load(latest, env=venv, device="cpu", tensorboard_log=log_dir)
     if progress:
         print(f"resuming {latest} at step {model.num_timesteps:,}")
-    return model, float(getattr(model, "train_seconds", 0.0))
+    return _quiet(model), float(getattr(model, "train_seconds", 0.0))
 
 
 def train_ppo(
@@ -161,6 +208,7 @@ def train_ppo(
     ppo_kwargs: dict[str, Any] | None = None,
     snapshots: list[int] | tuple[int, ...] = (),
     resume: bool = False,
+    observation: str = "state",
 ) -> Path:
     """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
 
@@ -172,19 +220,22 @@ def train_ppo(
     ``timesteps`` in all (the environments start new episodes, so this is not
     bit-identical to an uninterrupted run). ``train_seconds`` counts every call that
     led to the policy: it travels in the SB3 zips as the model attribute ``train_seconds``.
+    ``observation``: ``"state"`` or ``"pixels"`` (:data:`OBSERVATIONS`); a resumed run keeps
+    the observation of its checkpoint (SB3 refuses an env whose spaces differ).
     """
     if timesteps < 1 or n_envs < 1:
         raise ValueError("timesteps and n_envs must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    venv = make_vec_env(preset, n_envs, seed, ball_policy)
+    venv = make_vec_env(preset, n_envs, seed, ball_policy, observation)
     from ..evaluation import EVAL_SEED_OFFSET
 
-    eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy)
+    eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy, observation)
     model, before = _load_or_create(out, venv, seed=seed, resume=resume, tensorboard=tensorboard, progress=progress,
-                                    ppo_kwargs=ppo_kwargs)
+                                    ppo_kwargs=ppo_kwargs, observation=observation)
     start, clock = int(model.num_timesteps), _Clock(before)
-    callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, n_envs=n_envs, eval_freq=eval_freq,
+    callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, observation=observation, n_envs=n_envs,
+                           eval_freq=eval_freq,
                            eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq, progress=progress,
                            snapshots=snapshots)
     try:
@@ -206,7 +257,7 @@ def train_ppo(
     model.save(out / "final")
     (out / "interrupted.zip").unlink(missing_ok=True)  # superseded: --resume must not go back to it
     return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
-                         train_seconds=model.train_seconds)
+                         train_seconds=model.train_seconds, observation=observation)
 
 
 def latest_checkpoint(out: str | os.PathLike) -> Path | None:
@@ -217,18 +268,26 @@ def latest_checkpoint(out: str | os.PathLike) -> Path | None:
     return max(found, key=lambda p: p.stat().st_mtime_ns) if found else None
 
 
+#: a CnnPolicy's actor and critic share ``features_extractor``; its state dict repeats those tensors
+#: under these names, which safetensors refuses to store twice (loading fills them through the alias)
+_SHARED_ALIASES = ("pi_features_extractor.", "vf_features_extractor.")
+
+
 def export_policy(model, path: str | os.PathLike, **info: Any) -> Path:
     """The policy network as safetensors + JSON (spaces, architecture, the weights' hash), one
     atomic unit: the weights file is named by its hash, the JSON replaced last."""
     path = Path(path)
     directory, stem = path.parent, path.name
-    data = save_bytes({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()})
+    data = save_bytes({k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()
+                       if not k.startswith(_SHARED_ALIASES)})
     weights, sha = write_blob(directory, stem, ".safetensors", data)
     space = model.action_space
     meta = {
         "format": POLICY_FORMAT,
         "format_version": POLICY_FORMAT_VERSION,
         "obs_dim": int(np.prod(model.observation_space.shape)),
+        "obs_shape": [int(d) for d in model.observation_space.shape],
+        "frame_stack": FRAME_STACK if info.get("observation") == "pixels" else 1,
         "action": {"type": "discrete", "n": int(space.n)} if isinstance(space, gym.spaces.Discrete)
         else {"type": "box", "low": space.low.tolist(), "high": space.high.tolist()},
         "weights": weights,
@@ -263,6 +322,17 @@ def read_policy_meta(path: str | os.PathLike) -> dict[str, Any]:
 
     if not count(meta.get("obs_dim")):
         raise bad("obs_dim", "a positive int")
+    meta.setdefault("observation", "state")  # policies exported before PPO from pixels
+    meta.setdefault("obs_shape", [meta["obs_dim"]])
+    if meta["observation"] not in OBSERVATIONS:
+        raise bad("observation", f"one of {list(OBSERVATIONS)}")
+    meta.setdefault("frame_stack", 1)
+    if not count(meta["frame_stack"]):
+        raise bad("frame_stack", "a positive int")
+    shape = meta["obs_shape"]
+    if not (isinstance(shape, list) and all(count(d) for d in shape) and int(np.prod(shape)) == meta["obs_dim"]
+            and len(shape) == (3 if meta["observation"] == "pixels" else 1)):
+        raise bad("obs_shape", "the observation's shape (CxHxW for pixels), obs_dim values in all")
     a = meta.get("action")
     box = isinstance(a, dict) and a.get("type") == "box" and all(
         isinstance(a.get(k), list) and len(a[k]) >= 1 and all(isinstance(x, int | float) for x in a[k])
@@ -287,19 +357,30 @@ def read_policy_meta(path: str | os.PathLike) -> dict[str, Any]:
 class PPOPolicy:
     """A trained PPO policy with ``predict(obs, deterministic=True) -> (action, None)``.
 
-    ``obs``: one (n, 4) state observation or a batch (K, n, 4).
+    ``obs``: one (n, 4) state observation or a batch (K, n, 4); for a policy trained on
+    pixels (``observation_type == "pixels"``), one HxWx3 uint8 frame or a batch (K, H, W, 3):
+    the policy keeps the last ``frame_stack`` frames of each env as SB3's ``VecFrameStack``
+    did in training (zeros before the episode's first frame), so call :meth:`reset` at every
+    episode start and feed the frames in order.
     """
 
     def __init__(self, path: str | os.PathLike) -> None:
-        from stable_baselines3.common.policies import ActorCriticPolicy
+        from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy
 
         path = Path(path)
         meta = read_policy_meta(path)
-        obs_space = gym.spaces.Box(-np.inf, np.inf, (meta["obs_dim"],), np.float32)
+        #: what the policy acts on (the evaluation builds its envs with this observation_type)
+        self.observation_type = meta["observation"]
         a = meta["action"]
         act_space = (gym.spaces.Discrete(a["n"]) if a["type"] == "discrete"
                      else gym.spaces.Box(np.array(a["low"], np.float32), np.array(a["high"], np.float32)))
-        self.policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0)
+        _, kwargs = _policy(self.observation_type)
+        if self.observation_type == "pixels":
+            obs_space = gym.spaces.Box(0, 255, tuple(meta["obs_shape"]), np.uint8)
+            self.policy = ActorCriticCnnPolicy(obs_space, act_space, lambda _: 0.0, **kwargs)
+        else:
+            obs_space = gym.spaces.Box(-np.inf, np.inf, (meta["obs_dim"],), np.float32)
+            self.policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kwargs)
         weights = path.with_name(meta["weights"])
         try:
             data = weights.read_bytes()
@@ -308,19 +389,35 @@ class PPOPolicy:
         if sha256_bytes(data) != meta["weights_sha256"]:
             raise CheckpointError(f"{weights}: does not match its policy config (corrupt or from another export)")
         try:
-            self.policy.load_state_dict(load_bytes(data))
+            missing, unexpected = self.policy.load_state_dict(load_bytes(data), strict=False)
+            if unexpected or any(not k.startswith(_SHARED_ALIASES) for k in missing):
+                raise ValueError(f"missing {missing}, unexpected {unexpected}")
         except (SafetensorError, RuntimeError, ValueError) as exc:
             raise CheckpointError(f"{path}: weights do not fit the policy config ({exc})") from None
         self.policy.set_training_mode(False)
         self.meta = meta
+        self.frames: np.ndarray | None = None  # (K, H, W, 3 * frame_stack), newest frame last
 
     def reset(self) -> None:
-        pass
+        self.frames = None
+
+    def _stack(self, frames: np.ndarray) -> np.ndarray:
+        """Push one frame per env; -> the stacked frames the network takes."""
+        k, c = self.meta["frame_stack"], frames.shape[-1]
+        if self.frames is None or self.frames.shape[0] != frames.shape[0]:
+            self.frames = np.zeros((*frames.shape[:-1], c * k), np.uint8)
+        self.frames = np.concatenate([self.frames[..., c:], frames], axis=-1)
+        return self.frames
 
     def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 2
-        flat = obs.reshape(1 if single else obs.shape[0], -1)
+        if self.observation_type == "pixels":
+            obs = np.asarray(obs, dtype=np.uint8)
+            single = obs.ndim == 3
+            batch = self._stack(obs[None] if single else obs)  # SB3 moves HxWxC to its CxHxW space itself
+        else:
+            obs = np.asarray(obs, dtype=np.float32)
+            single = obs.ndim == 2
+            batch = obs.reshape(1 if single else obs.shape[0], -1)
         with torch.no_grad():
-            actions, _ = self.policy.predict(flat, deterministic=deterministic)
+            actions, _ = self.policy.predict(batch, deterministic=deterministic)
         return (actions[0] if single else actions), None
