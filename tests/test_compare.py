@@ -28,6 +28,30 @@ def test_compare_quick_writes_a_report_listing_every_method(tmp_path, monkeypatc
     assert f"report: {tmp_path / 'report.md'}" in capsys.readouterr().out
 
 
+def test_compare_pixels_puts_ppo_on_frames_against_the_pixel_model(tmp_path, monkeypatch):
+    tiny = dataclasses.replace(compare.PIXELS, name="tiny-pixels", ppo_pixels=(128, 256), pixel_frames=(200,),
+                               episodes=2, pixel_perception_steps=4, pixel_epochs=1, pixel_epoch_steps=2)
+    monkeypatch.setattr(compare, "PIXELS", tiny)
+    assert main(["compare", "--pixels", "--presets", "avoid-discrete", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert [(r["method"], r["samples"]) for r in rows] == [("pixel-mpc", 200), ("ppo-pixels", 128),
+                                                           ("ppo-pixels", 256)]  # no state rows, no baselines
+    meta = json.loads((tmp_path / "ppo-pixels" / "avoid-discrete" / "policy.json").read_text())
+    assert meta["observation"] == "pixels" and meta["timesteps"] >= 256
+    report = (tmp_path / "report.md").read_text()
+    assert "| avoid-discrete | pixel-mpc | 200 |" in report and "| avoid-discrete | ppo-pixels | 256 |" in report
+    assert "- avoid-discrete, from pixels: PPO from pixels" in report and "- avoid-discrete: " not in report
+    assert (tmp_path / "avoid-discrete-pixel-mpc-200.gif").is_file()
+
+
+def test_efficiency_from_pixels_names_the_pixel_rows():
+    rows = [_row("pixel-mpc", 20_000, 50), _row("ppo-pixels", 1_000_000, 120), _row("ppo", 1_000_000, 1)]
+    text = compare.efficiency(rows, "p", "pixel-mpc", "ppo-pixels")
+    assert text.startswith("PPO from pixels did not reach pixel-MPC@20,000") and "ratio > 50.0x" in text
+    assert compare.collision_claims(rows, "p", "ppo-pixels", ("pixel-mpc",))[0].startswith(
+        "pixel-mpc@20,000 vs ppo-pixels@1,000,000: 2.4x fewer collisions")
+
+
 def _row(method, samples, contact_steps, episodes=100):
     """A row whose contacts are spread evenly over its episodes (one per episode, then the rest)."""
     per = [contact_steps // episodes + (e < contact_steps % episodes) for e in range(episodes)]

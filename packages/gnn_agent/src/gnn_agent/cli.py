@@ -129,9 +129,10 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import run_compare
+    from .compare import PIXELS, run_compare
 
-    print(f"report: {run_compare(args.out, quick=not args.full, seed=args.seed, presets=args.presets)}")
+    plan = PIXELS if args.pixels else None
+    print(f"report: {run_compare(args.out, quick=not args.full, seed=args.seed, presets=args.presets, plan=plan)}")
     return 0
 
 
@@ -248,6 +249,8 @@ def _add_compare(sub) -> None:
     mode = cmp_.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true", help="small budgets, a few minutes (the default)")
     mode.add_argument("--full", action="store_true", help="PPO up to 1e6 steps, GNN datasets up to 1e5 transitions")
+    mode.add_argument("--pixels", action="store_true",
+                      help="from pixels: PPO on frames up to 1e6 steps vs MPC on the pixel model (2e4 frames)")
     cmp_.add_argument("--presets", nargs="+", default=list(COMPARE_PRESETS), choices=COMPARE_PRESETS,
                       help="presets to compare on")
     cmp_.add_argument("--seed", type=nonnegative_int, default=0, help="seed of data, training and evaluation")

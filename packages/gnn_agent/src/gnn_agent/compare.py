@@ -3,8 +3,10 @@
 For each avoidance preset: PPO at several training budgets, GNN-MPC with GNNs
 trained on datasets of several sizes (transitions = sequences x 100 steps, the
 Monte-Carlo ego policy for discrete, random for continuous), random actions
-(0 samples) and GT-MPC (the true simulator, no samples). Every method is
-evaluated on the same seeded episodes.
+(0 samples) and GT-MPC (the true simulator, no samples). From pixels, as STOVE
+compared (the plan :data:`PIXELS`): PPO on stacked frames at several budgets
+against MPC on the pixel world model trained on a dataset of frames. Every
+method is evaluated on the same seeded episodes.
 """
 
 from __future__ import annotations
@@ -45,6 +47,16 @@ class Plan:
     gt_population: int
     gt_iterations: int
     gnn_epochs: int = 40
+    #: random actions and GT-MPC rows
+    baselines: bool = True
+    #: PPO from pixels budgets (env steps; snapshots of one run, as ``ppo``)
+    ppo_pixels: tuple[int, ...] = ()
+    #: pixel world model dataset sizes (frames = sequences x MAX_EPISODE_STEPS) and its training
+    #: (the recipe of docs/pixels.md: image-model steps, then GNN epochs x steps on the inferred states)
+    pixel_frames: tuple[int, ...] = ()
+    pixel_perception_steps: int = 500
+    pixel_epochs: int = 4
+    pixel_epoch_steps: int = 250
 
 
 QUICK = Plan("quick", ppo=(10_000, 30_000), gnn=(10_000, 30_000), episodes=10, gnn_minutes=0.5, gnn_epoch_steps=600,
@@ -52,6 +64,14 @@ QUICK = Plan("quick", ppo=(10_000, 30_000), gnn=(10_000, 30_000), episodes=10, g
 #: trains the GNNs as long as `make pretrained` trains the shipped models
 FULL = Plan("full", ppo=(20_000, 100_000, 300_000, 1_000_000), gnn=(10_000, 30_000, 100_000), episodes=100,
             gnn_minutes=10.0, gnn_epoch_steps=1000, gt_population=64, gt_iterations=3)
+#: from pixels only: PPO on frames to 1e6 steps against the pixel model's MPC on 2e4 frames
+PIXELS = Plan("pixels", ppo=(), gnn=(), episodes=100, gnn_minutes=10.0, gnn_epoch_steps=1000, gt_population=64,
+              gt_iterations=3, baselines=False, ppo_pixels=(20_000, 100_000, 300_000, 1_000_000),
+              pixel_frames=(20_000,))
+#: methods whose rows have a sample budget
+SAMPLED = ("ppo", "gnn-mpc", "ppo-pixels", "pixel-mpc")
+#: how the report names them
+LABELS = {"ppo": "PPO", "gnn-mpc": "GNN-MPC", "ppo-pixels": "PPO from pixels", "pixel-mpc": "pixel-MPC"}
 
 
 @dataclass
@@ -82,7 +102,7 @@ class Row:
 
     @property
     def name(self) -> str:
-        return f"{self.method}@{self.samples:,}" if self.method in ("ppo", "gnn-mpc") else self.method
+        return f"{self.method}@{self.samples:,}" if self.method in SAMPLED else self.method
 
 
 def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
@@ -122,7 +142,7 @@ class _Comparison:
     def record(self, preset: str, method: str, samples: int, policy, seconds_before: float, t0: float) -> None:
         from . import evaluation
 
-        label = f"{method}, {samples:,} samples" if method in ("ppo", "gnn-mpc") else method
+        label = f"{method}, {samples:,} samples" if method in SAMPLED else method
         res = evaluation.run_episodes(policy, preset, self.plan.episodes, evaluation.EVAL_SEED_OFFSET + self.seed,
                                       batch=10, record=True, label=label)
         r = Row(preset, method, samples, float(res.rates.mean()),
@@ -175,30 +195,63 @@ class _Comparison:
             raise KeyboardInterrupt
         self.record(preset, "gnn-mpc", size, MPCPolicy(load_model(run), "cem", seed=self.seed, horizon=10), 0.0, t0)
 
-    def ppo_rows(self, preset: str) -> None:
-        """PPO at every budget: one run to the largest, the smaller budgets its snapshots on the way."""
+    def pixel_row(self, preset: str, frames: int) -> None:
+        """MPC on a pixel world model trained on a dataset of ``frames`` frames (made and trained here)."""
+        from billiards_env import datasets, get_config
+        from billiards_env.policies import DEFAULT_DATA_POLICY
+
+        from .models.pixel import load_pixel_model
+        from .policies import PixelMPCPolicy
+        from .training import TrainConfig
+        from .training.pixel_trainer import PixelConfig, train_pixel
+
+        t0 = time.perf_counter()
+        n_seq = max(1, frames // MAX_EPISODE_STEPS)
+        data = self.out / "data" / f"{preset}-pixels-{frames}"
+        policy_name = DEFAULT_DATA_POLICY[get_config(preset).action_mode]
+        for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
+            if not (data / f"{split}.npz").is_file():
+                ds = datasets.generate(preset, policy_name, n, MAX_EPISODE_STEPS, seed=self.seed, split=split,
+                                       images=True, workers=2)
+                datasets.save(ds, data / f"{split}.npz")
+        run = self.out / "runs" / f"{preset}-pixels-{frames}"
+        plan = self.plan
+        result = train_pixel(data, run, PixelConfig(perception_steps=plan.pixel_perception_steps),
+                             TrainConfig(epochs=plan.pixel_epochs, steps_per_epoch=plan.pixel_epoch_steps,
+                                         seed=self.seed), resume=True, progress=False, gifs=0, log=lambda s: None)
+        if result["interrupted"]:
+            raise KeyboardInterrupt
+        policy = PixelMPCPolicy(load_pixel_model(run), "cem", seed=self.seed, horizon=10)
+        self.record(preset, "pixel-mpc", frames, policy, 0.0, t0)
+
+    def ppo_rows(self, preset: str, observation: str = "state") -> None:
+        """PPO at every budget: one run to the largest, the smaller budgets its snapshots on the way
+        (``observation="pixels"``: PPO from stacked frames, the rows ``ppo-pixels``)."""
         from .baselines.ppo import PPOPolicy, read_policy_meta, train_ppo
 
-        budgets = [b for b in self.plan.ppo if not self.done(preset, "ppo", b)]
+        method, plan_budgets = ("ppo", self.plan.ppo) if observation == "state" else ("ppo-pixels",
+                                                                                      self.plan.ppo_pixels)
+        budgets = [b for b in plan_budgets if not self.done(preset, method, b)]
         if not budgets:
             return
-        run = self.out / "ppo" / preset
-        top = max(self.plan.ppo)
+        run = self.out / method / preset
+        top = max(plan_budgets)
         final = run / "policy.json"
         if not (final.is_file() and read_policy_meta(final)["timesteps"] >= top):
             final = train_ppo(preset, top, run, seed=self.seed, n_envs=2, eval_freq=max(top // 20, 2_000),
-                              checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets, resume=True)
+                              checkpoint_freq=max(top // 10, 5_000), progress=False, snapshots=budgets, resume=True,
+                              observation=observation)
         for budget in budgets:
             path = final if budget == top else run / f"snapshot-{budget}.json"
             policy = PPOPolicy(path)
-            self.record(preset, "ppo", budget, policy, float(policy.meta["train_seconds"]), time.perf_counter())
+            self.record(preset, method, budget, policy, float(policy.meta["train_seconds"]), time.perf_counter())
 
 
 def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, presets=PRESETS, log=print,
                 plan: Plan | None = None) -> Path:
-    """Run the comparison into ``out`` (``plan``: QUICK or FULL by ``quick``); rerunning after an
-    interruption keeps the finished rows (``rows.json``) and continues the GNN training it was in
-    (``train --resume``)."""
+    """Run the comparison into ``out`` (``plan``: QUICK or FULL by ``quick``, or e.g. :data:`PIXELS`);
+    rerunning after an interruption keeps the finished rows (``rows.json``) and continues the
+    training it was in (``train --resume``, ``ppo train --resume``)."""
     from .extras import require
 
     require("ppo")  # before minutes of GNN rows, not at the first PPO row
@@ -207,55 +260,64 @@ def run_compare(out: str | os.PathLike, quick: bool = True, seed: int = 0, prese
     out.mkdir(parents=True, exist_ok=True)
     comparison = _Comparison(out, plan, seed, log)
     for preset in presets:
-        comparison.baselines(preset)
+        if plan.baselines:
+            comparison.baselines(preset)
         for size in plan.gnn:
             if not comparison.done(preset, "gnn-mpc", size):
                 comparison.gnn_row(preset, size)
+        for frames in plan.pixel_frames:
+            if not comparison.done(preset, "pixel-mpc", frames):
+                comparison.pixel_row(preset, frames)
         comparison.ppo_rows(preset)
+        comparison.ppo_rows(preset, "pixels")
     return write_compare_report(comparison.rows, out, plan, time.perf_counter() - comparison.t_all)
 
 
-def efficiency(rows: list[Row], preset: str) -> str:
+def efficiency(rows: list[Row], preset: str, model: str = "gnn-mpc", free: str = "ppo") -> str:
     """The sample-efficiency claim of a preset: how many PPO samples match GNN-MPC at its largest
     dataset, or by how much GNN-MPC beats PPO's largest budget. A claim that rests on a difference
-    says "not resolved" where the two rates' intervals overlap."""
-    gnn = [r for r in rows if r.preset == preset and r.method == "gnn-mpc"]
-    ppo = sorted((r for r in rows if r.preset == preset and r.method == "ppo"), key=lambda r: r.samples)
+    says "not resolved" where the two rates' intervals overlap. ``model``/``free``: the rows that
+    play GNN-MPC and PPO (``"pixel-mpc"``/``"ppo-pixels"``: the claim from pixels)."""
+    M, F = LABELS[model], LABELS[free]
+    gnn = [r for r in rows if r.preset == preset and r.method == model]
+    ppo = sorted((r for r in rows if r.preset == preset and r.method == free), key=lambda r: r.samples)
     if not gnn or not ppo:
         return "n/a"
     ref = max(gnn, key=lambda r: r.samples)
     match = next((i for i, r in enumerate(ppo) if r.rate <= ref.rate), None)
     if match is not None:
         found = ppo[match]
-        text = (f"PPO needed {found.samples:,} samples to match GNN-MPC@{ref.samples:,} ({found.interval} vs "
+        text = (f"{F} needed {found.samples:,} samples to match {M}@{ref.samples:,} ({found.interval} vs "
                 f"{ref.interval}): {found.samples / ref.samples:.1f}x")
         if match == 0:
-            return text + f" (at most: {found.samples:,} is PPO's smallest budget)"
+            return text + f" (at most: {found.samples:,} is {F}'s smallest budget)"
         before = ppo[match - 1]
         if separated(before.interval, ref.interval) and before.rate > ref.rate:
             return text
-        return (text + f"; not resolved: PPO@{before.samples:,} ({before.interval}) overlaps GNN-MPC@{ref.samples:,} "
-                "at 95%, so fewer PPO samples may match it")
+        return (text + f"; not resolved: {F}@{before.samples:,} ({before.interval}) overlaps {M}@{ref.samples:,} "
+                f"at 95%, so fewer {F} samples may match it")
     last = ppo[-1]
-    text = f"PPO did not reach GNN-MPC@{ref.samples:,} ({ref.interval}) within {last.samples:,} samples; "
-    # the smallest dataset whose GNN-MPC resolvably beats PPO's largest budget bounds the ratio
+    text = f"{F} did not reach {M}@{ref.samples:,} ({ref.interval}) within {last.samples:,} samples; "
+    # the smallest dataset whose model row resolvably beats the model-free row's largest budget bounds the ratio
     beat = [r for r in gnn if r.rate < last.rate and separated(r.interval, last.interval)]
     if not beat:
-        return text + (f"not resolved: no GNN-MPC row's 95% interval lies below PPO@{last.samples:,}'s "
+        return text + (f"not resolved: no {M} row's 95% interval lies below {F}@{last.samples:,}'s "
                        f"({last.interval})")
     first = min(beat, key=lambda r: r.samples)
-    return (text + f"GNN-MPC@{first.samples:,} ({first.interval}) already beats PPO@{last.samples:,} "
+    return (text + f"{M}@{first.samples:,} ({first.interval}) already beats {F}@{last.samples:,} "
             f"({last.interval}): ratio > {last.samples / first.samples:.1f}x")
 
 
-def collision_claims(rows: list[Row], preset: str) -> list[str]:
+def collision_claims(rows: list[Row], preset: str, free: str = "ppo",
+                     models: tuple[str, ...] = ("gnn-mpc", "gt-mpc")) -> list[str]:
     """How many times fewer collisions GNN-MPC (each dataset) and GT-MPC have than PPO at its largest
-    budget, each resolved or not (:func:`billiards_env.stats.ratio_claim`)."""
-    ppo = [r for r in rows if r.preset == preset and r.method == "ppo"]
+    budget, each resolved or not (:func:`billiards_env.stats.ratio_claim`); ``free``/``models``:
+    other rows in those roles (``"ppo-pixels"``/``("pixel-mpc",)``: from pixels)."""
+    ppo = [r for r in rows if r.preset == preset and r.method == free]
     if not ppo:
         return []
     last = max(ppo, key=lambda r: r.samples)
-    others = sorted((r for r in rows if r.preset == preset and r.method in ("gnn-mpc", "gt-mpc")),
+    others = sorted((r for r in rows if r.preset == preset and r.method in models),
                     key=lambda r: (r.method, r.samples))
     return [f"{r.name} vs {last.name}: {ratio_claim(last.interval, r.interval)}" for r in others]
 
@@ -291,13 +353,20 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
     if estimated:
         lines += ["", "\\* stored without its per-episode rates (an older rows.json): the interval is the mean "
                   "+- 1.96 s.e., widened to the exact binomial interval on the count of contact steps."]
-    lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset):", ""]
+    lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset; from pixels: PPO "
+              "on frames against MPC on the pixel world model):", ""]
     claims = []
     floor = rate_floor([r.interval for r in rows])
+    pixels = any(r.method in ("ppo-pixels", "pixel-mpc") for r in rows)
     for ax, preset in zip(axes[0], presets):
-        lines.append(f"- {preset}: {efficiency(rows, preset)}")
+        if any(r.preset == preset and r.method in ("ppo", "gnn-mpc") for r in rows):
+            lines.append(f"- {preset}: {efficiency(rows, preset)}")
+        if pixels:
+            lines.append(f"- {preset}, from pixels: {efficiency(rows, preset, 'pixel-mpc', 'ppo-pixels')}")
         claims += [f"- {preset}, {c}" for c in collision_claims(rows, preset)]
-        for method, fmt, color in (("ppo", "o-", "C0"), ("gnn-mpc", "s-", "C1")):
+        claims += [f"- {preset}, {c}" for c in collision_claims(rows, preset, "ppo-pixels", ("pixel-mpc",))]
+        for method, fmt, color in (("ppo", "o-", "C0"), ("gnn-mpc", "s-", "C1"), ("ppo-pixels", "o--", "C3"),
+                                   ("pixel-mpc", "s--", "C4")):
             pts = sorted((r for r in rows if r.preset == preset and r.method == method), key=lambda r: r.samples)
             if pts:
                 plot_rates(ax, [r.samples for r in pts], [r.interval for r in pts], floor, fmt=fmt, color=color,
