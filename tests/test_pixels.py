@@ -137,13 +137,31 @@ def _tiny_data(tmp_path):
     return tmp_path
 
 
-def _train_tiny(data, out, monkeypatch=None):
+def _train_tiny(data, out, gifs=0):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
     cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4)
     dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1)
-    return train_pixel(data, out, cfg, dyn, progress=False, gifs=0, log=lambda s: None)
+    return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, log=lambda s: None)
+
+
+def test_pixel_training_writes_curves_and_real_reconstructed_rollout_gifs(tmp_path):
+    import imageio.v3 as iio
+
+    from gnn_agent.training.pixel_trainer import load_frames
+
+    data = _tiny_data(tmp_path / "data")
+    _train_tiny(data, tmp_path / "run", gifs=1)
+    assert (tmp_path / "run" / "perception" / "curves.png").is_file()
+    assert (tmp_path / "run" / "dynamics" / "curves.png").is_file()
+    gif = iio.imread(tmp_path / "run" / "frames_0.gif")
+    real = load_frames(data / "test.npz").images[0]
+    steps = real.shape[0] - 3  # from frame 2 to the last
+    assert gif.shape == (steps + 1, 14 + 128, 3 * 128 + 2 * 3, 3)  # three 4x panels, a label band
+    for t in (0, steps):  # the left panel is the test sequence itself, from frame 2
+        np.testing.assert_array_equal(gif[t, 14:, :128], np.kron(real[2 + t], np.ones((4, 4, 1), np.uint8)))
+    assert not (tmp_path / "run" / "frames_1.gif").exists()
 
 
 def _weights(out):

@@ -40,7 +40,7 @@ from billiards_env import BilliardsConfig, datasets
 
 from ..models.perception import PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
 from ..options import nonnegative_float, nonnegative_int, option, positive_float, positive_int
-from ..storage import atomic_write, sha256_bytes, write_blob, write_json
+from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
 from .checkpoint import CheckpointError
 from .data import Windows
 from .pixel_metrics import perception_metrics
@@ -217,7 +217,69 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
                                                                 sw=row.get("swap_rate", float("nan")), s=seconds))
             save_perception(out, "last", encoder, {"step": step + 1, "done": step + 1 == cfg.perception_steps,
                                                    "train_config": dataclasses.asdict(cfg), "train_seconds": seconds})
+            save_figure(perception_figure(rows), out / "curves.png")
     return encoder.eval()
+
+
+def perception_figure(rows: list[dict[str, Any]]):
+    """The image model's curves from its metrics rows: reconstruction losses, the aligned position
+    error (and the velocity errors) against the targets' scale, and the identity-swap rate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def column(key: str) -> list[float]:
+        return [float(r[key]) if r.get(key) not in (None, "") else float("nan") for r in rows]
+
+    step = column("step")
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot(step, column("loss"), "o-", label="train loss (mean since the last row)")
+    axes[0].plot(step, column("test_recon"), "s-", label="test reconstruction loss")
+    axes[0].set(yscale="log", title="reconstruction", xlabel="image-model step")
+    axes[1].plot(step, column("pos_err"), "o-", label="aligned position error")
+    axes[1].plot(step, column("vel_err"), "s-", label="velocity error vs the env's")
+    axes[1].plot(step, column("vel_err_fd"), "^-", label="velocity error vs true positions' differences")
+    axes[1].axhline(0.05, color="gray", ls="--", lw=1, label="0.05 (the issue's target)")
+    axes[1].set(yscale="log", title="test sequences, box units (per step)", xlabel="image-model step")
+    axes[2].plot(step, column("swap_rate"), "o-", color="C3")
+    axes[2].set(ylim=(-0.05, 1.05), title="sequences with an identity swap", xlabel="image-model step")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    for ax in axes[:2]:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def write_pixel_gif(model, data: FrameData, index: int, path: str | os.PathLike, start: int = 2, steps: int = 30,
+                    scale: int = 4) -> Path:
+    """One test sequence as three panels: the real frames | the image model's reconstruction
+    (its decoder drawing the states it infers from each frame) | the rollout (the GNN predicting
+    from the state inferred at frame ``start`` with the recorded actions, drawn by the decoder)."""
+    from PIL import Image, ImageDraw
+
+    images = data.images[index : index + 1]
+    steps = min(steps, images.shape[1] - 1 - start)
+    states = model.infer(images)[0]  # (T, n, 4)
+    recon = model.render(states[start : start + steps + 1])
+    pred, _ = model.rollout(states[start][None], data.actions[index : index + 1, start + 1 : start + 1 + steps])
+    rollout = model.render(np.concatenate([states[start][None], pred[0]]))
+    real = images[0, start : start + steps + 1]
+    frames = []
+    for t, panels in enumerate(zip(real, recon, rollout)):
+        big = [np.kron(p, np.ones((scale, scale, 1), np.uint8)) for p in panels]
+        sep = np.full((big[0].shape[0], 3, 3), 255, np.uint8)
+        row = np.concatenate([big[0], sep, big[1], sep, big[2]], axis=1)
+        canvas = Image.new("RGB", (row.shape[1], row.shape[0] + 14), (255, 255, 255))
+        canvas.paste(Image.fromarray(row), (0, 14))
+        pen = ImageDraw.Draw(canvas)
+        width = big[0].shape[1] + 3
+        for k, text in enumerate(("real", "reconstructed", f"rollout +{t}")):
+            pen.text((k * width + 2, 1), text, fill=(0, 0, 0))
+        frames.append(np.asarray(canvas))
+    write_gif(path, np.stack(frames), fps=5)
+    return Path(path)
 
 
 def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: PixelConfig | None = None,
@@ -245,6 +307,12 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
                                     "ball_colors": train.ball_colors})
     result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
                            resume=resume, progress=progress, gifs=gifs, log=log)
+    if gifs and not result["interrupted"]:
+        from ..models.pixel import load_pixel_model
+
+        model = load_pixel_model(out)
+        for i in range(min(gifs, test.images.shape[0])):
+            write_pixel_gif(model, test, i, out / f"frames_{i}.gif")
     with open(out / "perception" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     return {**result, "perception": rows[-1] if rows else {}}
