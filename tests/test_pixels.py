@@ -68,6 +68,26 @@ def test_same_colors_hard_mode():
         BilliardsEnv(ball_colors="grey")
 
 
+@pytest.mark.parametrize("view", ["global", "agent"])
+def test_pettingzoo_view_has_hard_mode_too(view):
+    from pettingzoo.test import parallel_api_test
+
+    from billiards_env import billiards_v1
+
+    env = billiards_v1.parallel_env(preset="avoid-discrete", observation_type="pixels", ball_colors="same",
+                                    observation_view=view, render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    state = env.state()
+    for i, agent in enumerate(env.agents):  # each agent's frame: itself red with "agent", the ego red with "global"
+        rows = [i, *(j for j in range(3) if j != i)] if view == "agent" else [0, 1, 2]
+        assert np.array_equal(obs[agent], draw(state[rows, :2], 1.0, 10.0, 32, "same")), agent
+    assert np.array_equal(env.render(), draw(state[:, :2], 1.0, 10.0, 256, "same"))
+    assert not np.array_equal(obs["ego"], draw(state[:, :2], 1.0, 10.0, 32))  # not the distinct colours
+    parallel_api_test(billiards_v1.parallel_env(observation_type="pixels", ball_colors="same"), num_cycles=20)
+    with pytest.raises(ValueError, match="ball_colors"):
+        billiards_v1.parallel_env(ball_colors="grey")
+
+
 def test_torch_renderer_matches_env_renderer():
     pos = np.array([[[2.0, 3.0], [5.5, 7.25], [8.0, 1.5]]])
     colors = torch.tensor(COLORS[:3] / 255.0)

@@ -23,6 +23,7 @@ from .adapters import (
 )
 from .config import BilliardsConfig, get_config
 from .physics import DISCRETE_DIRECTIONS, World, check_discrete_action, check_vector_action
+from .render import check_ball_colors
 
 
 class BilliardsParallelEnv(ParallelEnv):
@@ -122,6 +123,7 @@ class BilliardsParallelEnv(ParallelEnv):
     | ``observation_view`` | ``"global"`` | ``"global"`` or ``"agent"`` (own row first) |
     | ``shared_action_space`` | False | every agent gets the ego's action space |
     | ``image_size`` | 32 | side of pixel observations |
+    | ``ball_colors`` | ``"distinct"`` | colours of pixels and renders: ``"distinct"`` (one per ball) or ``"same"`` (hard mode: every ball but ball 0 the same green; with ``observation_view="agent"`` each agent sees itself red) |
     | ``render_mode`` | None | ``"human"`` (pygame window) or ``"rgb_array"`` |
     | ``render_size`` | 256 | side of rendered frames |
     | ``max_cycles`` | 100 | steps per episode |
@@ -146,6 +148,7 @@ class BilliardsParallelEnv(ParallelEnv):
         observation_view: str = "global",
         shared_action_space: bool = False,
         image_size: int = 32,
+        ball_colors: str = "distinct",
         render_mode: str | None = None,
         render_size: int = 256,
         max_cycles: int = 100,
@@ -153,6 +156,7 @@ class BilliardsParallelEnv(ParallelEnv):
     ) -> None:
         self.config = get_config(preset, **overrides)
         check_observation_type(observation_type, image_size)
+        self.ball_colors = check_ball_colors(ball_colors)
         if observation_view not in OBSERVATION_VIEWS:
             raise ValueError(f"observation_view must be one of {OBSERVATION_VIEWS}, got {observation_view!r}")
         if not isinstance(shared_action_space, bool):
@@ -183,7 +187,7 @@ class BilliardsParallelEnv(ParallelEnv):
         self.num_cycles = 0
         self._reset_done = False
         self._renderer = Renderer(self.world, render_mode, render_size, self.metadata["render_fps"],
-                                  self.metadata["name"])
+                                  self.metadata["name"], self.ball_colors)
 
     def observation_space(self, agent: str):
         return self.observation_spaces[self._known(agent)]
@@ -272,8 +276,8 @@ class BilliardsParallelEnv(ParallelEnv):
         cfg, kind, size = self.config, self.observation_type, self.image_size
         if self.observation_view == "agent":
             # the world with the balls renumbered so that the agent is ball 0
-            return {a: observe(state[self._agent_rows[a]], cfg, kind, size) for a in self.agents}
-        obs = observe(state, cfg, kind, size)
+            return {a: observe(state[self._agent_rows[a]], cfg, kind, size, self.ball_colors) for a in self.agents}
+        obs = observe(state, cfg, kind, size, self.ball_colors)
         # Every agent sees the same world; give each its own copy so that an
         # agent's buffer can be changed without touching the others'.
         return {a: _copy(obs) for a in self.agents}
