@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= reports/demo
 
-.PHONY: demo test test-slow bench calibrate data pretrained clean
+.PHONY: demo test test-slow bench calibrate data pretrained pretrained-pixel clean
 
 $(STAMP): pyproject.toml packages/billiards_env/pyproject.toml packages/gnn_agent/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -46,6 +46,21 @@ pretrained: $(STAMP)
 	    --steps-per-epoch 1000 --batch-size 256 --rollout 1 --max-minutes 10 --threads 1 -q & done; wait
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pretrained-$$p --name $$p; done
+
+# The pretrained pixel models (docs/pixels.md; the shipped ones were trained by these settings): 200 + 50
+# sequences with frames, the image model, then the GNN on the states it infers. Discrete: the image
+# model without the window (its run predates it); continuous: seed 1 (seed 0 left one slot on no ball).
+pretrained-pixel: $(STAMP)
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/billiards-env generate --preset $$p --train 200 --test 50 --out data/$$p-pixels -q; done
+	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels --out runs/pixel-avoid-discrete \
+	  --perception-steps 500 --window 0 --eval-every 250 --epochs 12 --steps-per-epoch 300 --eval-windows 500 \
+	  --threads 1 -q
+	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels --out runs/pixel-avoid-continuous \
+	  --perception-steps 500 --eval-every 250 --epochs 6 --steps-per-epoch 300 --eval-windows 500 --seed 1 \
+	  --threads 1 -q
+	for p in avoid-continuous avoid-discrete; do \
+	  $(VENV)/bin/gnn-agent export --run runs/pixel-$$p --name $$p; done
 
 clean:
 	rm -rf $(VENV) reports .pytest_cache

@@ -91,7 +91,14 @@ def test_gnn_agent_wheel_ships_the_pretrained_models(dist):
         assert f"gnn_agent/pretrained/{preset}.json" in names
         meta = json.loads(archive.read(f"gnn_agent/pretrained/{preset}.json"))
         assert f"gnn_agent/pretrained/{meta['files']['weights']}" in names  # the weights its JSON names
+    for preset in ("avoid-continuous", "avoid-discrete"):  # the pixel models, each a directory of its own
+        index = f"gnn_agent/pretrained/pixel/{preset}/pixel.json"
+        assert index in names
+        for part in ("perception", "dynamics"):
+            meta = json.loads(archive.read(f"gnn_agent/pretrained/pixel/{preset}/{part}.json"))
+            assert f"gnn_agent/pretrained/pixel/{preset}/{meta['files']['weights']}" in names
     assert not any(n.endswith(".optim.safetensors") for n in names)
+    assert sum(i.file_size for i in archive.infolist()) < 4 * 2**20  # the wheel's budget: 4 MiB unpacked
     requires = metadata(wheel(dist, "gnn-agent")).get_all("Requires-Dist")
     assert not any(r.startswith("stable-baselines3") and "extra ==" not in r for r in requires)  # optional
 

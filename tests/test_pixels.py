@@ -297,3 +297,39 @@ def test_windowed_softmax_picks_one_of_two_identical_peaks():
         enc.cnn = TwoPeaks()
         pos, _ = enc(torch.zeros(1, 32, 32, 3, dtype=torch.uint8))
         assert pos[0, 1, 0].item() == pytest.approx(expect_x, abs=1e-3)
+
+
+def test_exported_pixel_model_predicts_as_its_run(tmp_path):
+    from gnn_agent.cli import main
+    from gnn_agent.evaluation import make_policy
+    from gnn_agent.models.pixel import load_pixel_model
+    from gnn_agent.training.pixel_trainer import load_frames
+
+    data = _tiny_data(tmp_path / "data")
+    _train_tiny(data, tmp_path / "run")
+    assert main(["export", "--run", str(tmp_path / "run"), "--name", "tiny", "--into", str(tmp_path / "ship")]) == 0
+    files = sorted(f.name for f in (tmp_path / "ship" / "tiny").iterdir())
+    assert "pixel.json" in files and not any(f.endswith(".optim.safetensors") for f in files)
+    run, shipped = load_pixel_model(tmp_path / "run"), load_pixel_model(tmp_path / "ship" / "tiny")
+    frames = load_frames(data / "test.npz")
+    states = run.infer(frames.images[:1])[0]
+    np.testing.assert_array_equal(shipped.infer(frames.images[:1])[0], states)
+    a = run.rollout(states[2:3], frames.actions[:1, 3:8])
+    b = shipped.rollout(states[2:3], frames.actions[:1, 3:8])
+    np.testing.assert_array_equal(a[0], b[0])
+    with pytest.raises(ValueError, match="trained on 'distinct' ball colours"):
+        make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
+
+
+@pytest.mark.parametrize("name", ["avoid-continuous", "avoid-discrete"])
+def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(name):
+    from billiards_env import MAX_EPISODE_STEPS, get_config
+    from gnn_agent.models.pixel import PRETRAINED_PIXEL, load_pixel_model
+    from gnn_agent.training.pixel_metrics import perception_metrics
+
+    assert name in PRETRAINED_PIXEL
+    model = load_pixel_model(name)
+    assert model.config == get_config(name) and model.ball_colors == "distinct"
+    ds = datasets.generate(name, "random", 4, MAX_EPISODE_STEPS, seed=123, split="test")
+    m = perception_metrics(model.infer(ds.images), ds.states)
+    assert m["pos_err"] < 0.05 and m["swap_rate"] == 0.0  # what docs/pixels.md reports for them, with margin

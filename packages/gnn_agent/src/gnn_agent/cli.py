@@ -78,9 +78,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     from .training.checkpoint import load_network, read_meta, save_checkpoint
 
     run = Path(args.run)
+    into = Path(args.into) if args.into else Path(__file__).parent / "pretrained"
+    if (run / "pixel.json").is_file() or run.name == "pixel.json":  # a pixel model: into pretrained/pixel/NAME
+        from .models.pixel import export_pixel_model
+
+        path = export_pixel_model(run, into if args.into else into / "pixel", args.name)
+        size = sum(f.stat().st_size for f in path.parent.iterdir())
+        print(f"exported {run} -> {path} ({size / 1024:.0f} KB)")
+        return 0
     src = run / "best.json" if run.is_dir() else run
     net, meta = load_network(src)
-    into = Path(args.into) if args.into else Path(__file__).parent / "pretrained"
     state = {"source": str(src), **{k: meta["state"].get(k) for k in ("train_config", "global_step", "train_seconds")}}
     path = save_checkpoint(into, args.name, net, None, state)
     size = path.stat().st_size + (into / read_meta(path)[1]["files"]["weights"]).stat().st_size
@@ -189,7 +196,8 @@ def _add_models(sub) -> None:
     ev.set_defaults(func=cmd_evaluate_model)
 
     ex = sub.add_parser("export", help="store a run's best weights as a named model (default: the pretrained set)")
-    ex.add_argument("--run", required=True, help="run directory or checkpoint .json")
+    ex.add_argument("--run", required=True, help="run directory or checkpoint .json; a pixel model's run directory "
+                    "(its pixel.json) goes to pretrained/pixel/NAME")
     ex.add_argument("--name", required=True, help="a plain name, e.g. avoid-continuous")
     ex.add_argument("--into", help="target directory (default: gnn_agent/pretrained in the source tree)")
     ex.set_defaults(func=cmd_export)
@@ -208,7 +216,8 @@ def _add_evaluate(sub) -> None:
     add_options(ev, MCTSConfig, ("expansions", "rollout_steps"))
     ev.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev.add_argument("--ppo-model", help="policy.json of a PPO run (needed by --policy ppo; default: none)")
-    ev.add_argument("--pixel-model", help="run directory of `train --model pixel` (needed by --policy pixel-mpc; default: none)")
+    ev.add_argument("--pixel-model", help="pixel model of --policy pixel-mpc: a run directory of `train --model pixel` "
+                    "or a shipped model's name (default: the one shipped for --preset)")
     ev.add_argument("--ball-colors", default="distinct", choices=["distinct", "same"],
                     help="colours of the pixel observations ('same': hard mode)")
     _episode_options(ev, "reports/evaluate")

@@ -222,10 +222,12 @@ def gnn_model(preset: str, source: str | os.PathLike | None = None):
 def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, ball_policy: str = "passive",
                 planner: str = "cem", planner_config: CEMConfig | MCTSConfig | None = None,
                 model: str | os.PathLike | None = None, ppo_model: str | os.PathLike | None = None,
-                pixel_model: str | os.PathLike | None = None):
+                pixel_model: str | os.PathLike | None = None, ball_colors: str = "distinct"):
     """A policy of :data:`POLICIES` for ``preset``. MPC plans with ``planner`` configured by
     ``planner_config`` (its defaults if None), whose horizon (MCTS: tree depth) is ``horizon``;
-    ``model`` is the GNN (see :func:`gnn_model`), ``ppo_model`` a policy.json of ``ppo train``."""
+    ``model`` is the GNN (see :func:`gnn_model`), ``ppo_model`` a policy.json of ``ppo train``,
+    ``pixel_model`` a pixel model (default: the one shipped for the preset) trained on frames of
+    ``ball_colors``."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; choose from {list(POLICIES)}")
     if name == "random":
@@ -241,14 +243,20 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
     config = planner_config if planner_config is not None else PLANNERS[planner]()
     config = dataclasses.replace(config, **{"depth" if planner == "mcts" else "horizon": horizon})
     if name == "pixel-mpc":
-        from .models.pixel import load_pixel_model
+        from .models.pixel import PRETRAINED_PIXEL, load_pixel_model
         from .policies import PixelMPCPolicy
 
         if not pixel_model:
-            raise ValueError("--policy pixel-mpc needs --pixel-model (a run directory of `train --model pixel`)")
+            if preset not in PRETRAINED_PIXEL:
+                raise ValueError(f"no shipped pixel model for {preset}: pass --pixel-model (a run directory of "
+                                 "`train --model pixel`)")
+            pixel_model = preset
         world = load_pixel_model(pixel_model)
         if world.config.action_mode != get_config(preset).action_mode:
             raise ValueError(f"pixel model {pixel_model} has {world.config.action_mode} actions, preset {preset} not")
+        if world.ball_colors != ball_colors:
+            raise ValueError(f"pixel model {pixel_model} was trained on {world.ball_colors!r} ball colours, the "
+                             f"evaluation renders {ball_colors!r} (--ball-colors)")
         return PixelMPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
     world = SimulatorModel(preset, ball_policy=ball_policy, seed=seed) if name == "gt-mpc" else gnn_model(preset, model)
     return MPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
@@ -268,7 +276,8 @@ def evaluate_policies(methods: Sequence[str], preset: str, horizons: Sequence[in
     results = []
     for method in methods:
         for h in ([None] if method in ("random", "ppo") else horizons):
-            policy = make_policy(method, preset, h or 1, seed=seed, ball_policy=ball_policy, **policy_options)
+            policy = make_policy(method, preset, h or 1, seed=seed, ball_policy=ball_policy, ball_colors=ball_colors,
+                                 **policy_options)
             bar = _progress_bar(episodes * MAX_EPISODE_STEPS, f"{method} H={h or '-'}") if progress else None
             res = run_episodes(policy, preset, episodes, seed, batch=batch, ball_policy=ball_policy, record=gifs,
                                method=method, horizon=h, progress=bar.update if bar else None,

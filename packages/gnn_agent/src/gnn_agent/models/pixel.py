@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..storage import write_json
 from .gnn import GNNWorldModel
 from .perception import SlotEncoder, best_permutation, encode_frames, finite_difference_states, render_discs, track
 
@@ -30,6 +31,8 @@ class PixelWorldModel:
         self.dynamics = dynamics
         self.config = dynamics.config
         self.any_n = False
+        #: the colour scheme of the frames it was trained on (``load_pixel_model`` sets it)
+        self.ball_colors = "distinct"
 
     @property
     def action_dim(self) -> int:
@@ -94,20 +97,64 @@ class FrameTracker:
         return np.concatenate([pos, vel], axis=-1)
 
 
-def load_pixel_model(path: str | os.PathLike, device: str = "cpu") -> PixelWorldModel:
-    """A pixel model from a run directory of ``gnn-agent train --model pixel`` (its ``pixel.json``)."""
-    from .. import load_model
-    from ..training.checkpoint import CheckpointError
-    from ..training.pixel_trainer import load_perception
+PIXEL_FORMAT = "gnn-agent-pixel-model"
+#: the pixel models shipped in the wheel (``gnn_agent/pretrained/pixel/NAME/pixel.json``), one per avoidance preset
+PRETRAINED_PIXEL = ("avoid-continuous", "avoid-discrete")
 
-    path = Path(path)
+
+def pretrained_pixel_path(name: str) -> Path:
+    if name not in PRETRAINED_PIXEL:
+        raise ValueError(f"no pretrained pixel model {name!r}; available: {list(PRETRAINED_PIXEL)}")
+    return Path(__file__).parent.parent / "pretrained" / "pixel" / name / "pixel.json"
+
+
+def _index(path: Path) -> tuple[Path, dict]:
+    from ..training.checkpoint import CheckpointError
+
     index = path / "pixel.json" if path.is_dir() else path
     try:
         meta = json.loads(index.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{index}: no pixel model here ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != "gnn-agent-pixel-model":
+    if not isinstance(meta, dict) or meta.get("format") != PIXEL_FORMAT:
         raise CheckpointError(f"{index}: not a pixel model index")
+    return index, meta
+
+
+def export_pixel_model(run: str | os.PathLike, into: str | os.PathLike, name: str) -> Path:
+    """Copy a pixel model (a run directory of ``train --model pixel``, or an exported one) into
+    ``into/name/`` without optimizer state: the image model, the dynamics' best checkpoint (else
+    its last) and the index; -> the new ``pixel.json``."""
+    from ..storage import check_name
+    from ..training.checkpoint import load_first, save_checkpoint
+    from ..training.pixel_trainer import load_perception, save_perception
+
+    check_name(name, "model name")
+    index, meta = _index(Path(run))
+    root, out = index.parent, Path(into) / name
+    encoder, pmeta = load_perception(root / meta["perception"])
+    dyn = root / meta["dynamics"]
+    candidates = [p for p in (dyn / "best.json", dyn / "last.json") if p.is_file()] if dyn.is_dir() else [dyn]
+    net, dmeta, used = load_first(candidates or [dyn / "last.json"])
+    save_perception(out, "perception", encoder, {"source": str(root / meta["perception"]), **pmeta["state"]})
+    save_checkpoint(out, "dynamics", net, None, {"source": str(used), **{
+        k: dmeta["state"].get(k) for k in ("train_config", "global_step", "train_seconds")}})
+    return write_json(out / "pixel.json", {**meta, "perception": "perception.json", "dynamics": "dynamics.json"})
+
+
+def load_pixel_model(path: str | os.PathLike, device: str = "cpu") -> PixelWorldModel:
+    """A pixel model from a run directory of ``gnn-agent train --model pixel`` (its ``pixel.json``),
+    an exported one, or a shipped one by name (:data:`PRETRAINED_PIXEL`, unless a path of that name
+    exists)."""
+    from .. import load_model
+    from ..training.pixel_trainer import load_perception
+
+    path = Path(path)
+    if str(path) in PRETRAINED_PIXEL and not path.exists():
+        path = pretrained_pixel_path(str(path))
+    index, meta = _index(path)
     root = index.parent
     encoder, _ = load_perception(root / meta["perception"])
-    return PixelWorldModel(encoder, load_model(root / meta["dynamics"], device))
+    model = PixelWorldModel(encoder, load_model(root / meta["dynamics"], device))
+    model.ball_colors = meta.get("ball_colors", "distinct")
+    return model
