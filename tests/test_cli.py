@@ -13,6 +13,15 @@ def test_demo_writes_a_report_and_a_gif(tmp_path, capsys):
     for policy in ("random", "passive", "monte-carlo"):
         assert f"| avoid-discrete | {policy} |" in report
         assert policy in printed
+    import re
+
+    from billiards_env.stats import rate_interval
+
+    assert "| collision rate | 95% interval | s.e. |" in report
+    for rate, low, high in re.findall(r"\| ([\d.]+) \| \[([\d.]+), ([\d.]+)\] \|", report):
+        assert float(low) <= float(rate) <= float(high) and float(high) > 0  # an upper bound even at a rate of 0
+    assert len(re.findall(r"\[[\d.]+, [\d.]+\]", report)) == 3
+    assert str(rate_interval([0.0, 0.0], 100)) == "0.0000 [0.0000, 0.0183]"  # 1 - 0.025 ** (1 / 200): the exact bound at 0 of 200 steps
     frames = iio.imread(tmp_path / "episode.gif", index=None)
     assert frames.shape[0] == 101 and frames.shape[-1] in (3, 4)
     # a video frame: the box inside a grey wall, text strips above and below (billiards_env.render.video_frames)

@@ -21,6 +21,7 @@ from .files import atomic_write, write_gif
 from .gym_env import BilliardsEnv
 from .policies import BALL_POLICIES, DEFAULT_DATA_POLICY, EGO_POLICIES, make_ego_policy
 from .render import VIDEO_SIZE, video_frames
+from .stats import CONFIDENCE, rate_interval
 
 
 def run_episode(env: BilliardsEnv, policy_name: str, seed: int, trace: list | None = None) -> float:
@@ -58,9 +59,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for policy in args.policies:
             rates = np.array([run_episode(env, policy, args.seed + e) for e in range(args.episodes)])
             se = rates.std(ddof=1) / np.sqrt(len(rates)) if len(rates) > 1 else float("nan")
-            rows.append((preset, policy, rates.mean(), se))
+            rows.append((preset, policy, rate_interval(rates, MAX_EPISODE_STEPS), se))
             if not args.quiet:
-                print(f"{preset:18s} {policy:12s} collision rate {rates.mean():.4f} +- {se:.4f}")
+                print(f"{preset:18s} {policy:12s} collision rate {rows[-1][2]}")
         env.close()
     trace: list = []
     gif_env = BilliardsEnv(args.presets[0], ball_policy=args.ball_policy)
@@ -72,11 +73,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "",
         f"billiards-env {__version__}; {args.episodes} episodes of 100 steps per row, seeds "
         f"{args.seed}..{args.seed + args.episodes - 1}, other balls: {args.ball_policy}.",
-        "Collision rate = fraction of steps in which the ego touches another ball (mean +- standard error).",
+        "Collision rate = fraction of steps in which the ego touches another ball: the mean over the episodes, "
+        f"its {CONFIDENCE:.0%} interval (a bootstrap over the episodes, widened to contain the exact "
+        "Clopper-Pearson interval on the count of contact steps: `billiards_env.stats.rate_interval`) and "
+        "its standard error.",
         "",
-        "| preset | ego policy | collision rate | s.e. |",
-        "|---|---|---|---|",
-        *[f"| {p} | {pol} | {m:.4f} | {se:.4f} |" for p, pol, m, se in rows],
+        f"| preset | ego policy | collision rate | {CONFIDENCE:.0%} interval | s.e. |",
+        "|---|---|---|---|---|",
+        *[f"| {p} | {pol} | {ci.rate:.4f} | [{ci.low:.4f}, {ci.high:.4f}] | {se:.4f} |" for p, pol, ci, se in rows],
         "",
         f"GIF of one episode ({args.presets[0]}, {args.policies[0]} ego): `{gif.name}`",
         f"Wall time: {time.perf_counter() - t0:.1f} s",
