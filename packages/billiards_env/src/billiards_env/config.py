@@ -11,7 +11,7 @@ import dataclasses
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -19,9 +19,10 @@ Mode = Literal["avoidance", "billiards", "gravity", "multi_billiards"]
 ActionMode = Literal["discrete", "continuous", "none"]
 ContactRule = Literal["stove", "elastic"]
 
-MODES: tuple[str, ...] = ("avoidance", "billiards", "gravity", "multi_billiards")
-ACTION_MODES: tuple[str, ...] = ("discrete", "continuous", "none")
-CONTACT_RULES: tuple[str, ...] = ("stove", "elastic")
+#: the same choices as tuples, for validation and argument parsers
+MODES: tuple[str, ...] = get_args(Mode)
+ACTION_MODES: tuple[str, ...] = get_args(ActionMode)
+CONTACT_RULES: tuple[str, ...] = get_args(ContactRule)
 
 #: Largest magnitude accepted for any length, speed, mass or scale (far beyond any
 #: useful world; keeps every product in the physics finite).
@@ -81,14 +82,14 @@ class BilliardsConfig:
     overflow or a ball outside the box, and a reset takes milliseconds.
     """
 
-    mode: str = "avoidance"
+    mode: Mode = "avoidance"
     n_balls: int = 3
     radius: float = 1.0
     size: float = 10.0
     mass: float = 1.0
     substeps: int = 50
     gravity: float = 0.0
-    action_mode: str = "discrete"
+    action_mode: ActionMode = "discrete"
     action_force: float = 0.6
     ego_action_bound: float = 2.0
     ego_accel_scale: float = 0.5
@@ -97,7 +98,7 @@ class BilliardsConfig:
     ball_max_speed: float = 0.6
     max_speed: float = 10.0
     init_speed_norm: float = 0.5
-    contact_rule: str = "stove"
+    contact_rule: ContactRule = "stove"
 
     def __post_init__(self) -> None:
         self.validate()
