@@ -187,3 +187,34 @@ def test_planners_search_the_action_spec_they_are_given():
     assert ActionSpec.of(get_config("avoid-discrete")) == ActionSpec(discrete=True, dim=9)
     with pytest.raises(ValueError, match="discrete"):
         MCTSPlanner(SimulatorModel("avoid-discrete"), action_spec=spec)
+
+
+def test_leaf_parallel_mcts_keeps_the_budget_and_finds_the_safe_action():
+    state = np.array([[5.0, 5.0, 0.0, 0.0], [7.3, 5.0, -0.5, 0.0], [8.5, 1.5, 0.0, 0.0]])
+    model = SimulatorModel("avoid-discrete")
+    safe = [a for a in range(9) if model.rollout(state[None], one_hot(np.full((1, 3), a)))[1].sum() == 0]
+    calls = []
+
+    class Counting:
+        def __init__(self, inner):
+            self.inner, self.action_dim, self.config, self.any_n = inner, inner.action_dim, inner.config, False
+
+        def rollout(self, states, actions):
+            calls.append(len(states))
+            return self.inner.rollout(states, actions)
+
+    for leaves in (1, 6):
+        calls.clear()
+        planner = MCTSPlanner(Counting(model), MCTSConfig(expansions=30, depth=3, rollout_steps=3, leaves=leaves),
+                              seed=0)
+        choice = int(planner.plan(np.stack([state, state])).argmax(-1)[0])
+        assert choice in safe, (leaves, choice, safe)
+        expanded = sum(calls[0::2]) // 9  # every other call expands leaves (9 children each), the rest roll out
+        assert expanded <= 2 * 30  # two trees, at most 30 leaves each
+        if leaves == 1:  # one leaf per tree per call pair (none when both trees sit at the depth limit)
+            assert set(calls) <= {9, 18} and len(calls) <= 2 * 30 and expanded >= 2 * 25
+        else:
+            assert len(calls) < 2 * 30 / 3  # far fewer sequential calls
+            assert max(calls) > 18 and expanded >= 2 * 20  # batches of leaves; most of the budget is used
+    with pytest.raises(ValueError, match="leaves"):
+        MCTSConfig(leaves=0).validate()

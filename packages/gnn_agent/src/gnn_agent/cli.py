@@ -213,7 +213,7 @@ def _add_evaluate(sub) -> None:
                     help="comma-separated planning horizons, e.g. 10,20,50 (MCTS: the depth of its tree)")
     ev.add_argument("--planner", default="cem", choices=list(PLANNERS), help="mcts: discrete presets only")
     add_options(ev, CEMConfig, ("population", "elites", "iterations"))
-    add_options(ev, MCTSConfig, ("expansions", "rollout_steps"))
+    add_options(ev, MCTSConfig, ("expansions", "rollout_steps", "leaves"))
     ev.add_argument("--model", help="GNN checkpoint or run directory (default: the pretrained one of the preset)")
     ev.add_argument("--ppo-model", help="policy.json of a PPO run (needed by --policy ppo; default: none)")
     ev.add_argument("--pixel-model", help="pixel model of --policy pixel-mpc: a run directory of `train --model pixel` "
