@@ -342,7 +342,8 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
              f"the same seeded evaluation episodes for every method, with its {CONFIDENCE:.0%} interval: a bootstrap "
              "over the episodes, widened to contain the exact Clopper-Pearson interval on the count of contact steps "
              "(docs/design.md section 9), and the standard error. Samples: environment steps used to train "
-             "(PPO) or in the GNN's dataset (GNN-MPC); random and GT-MPC use none.", "",
+             "(PPO, on states or frames) or in the world model's dataset (GNN-MPC: transitions of states; "
+             "pixel-MPC: frames); random and GT-MPC use none.", "",
              f"| preset | method | samples | collision rate | {CONFIDENCE:.0%} interval | s.e. | episodes | "
              "wall time (s) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
