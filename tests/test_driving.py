@@ -43,6 +43,11 @@ def test_the_agent_package_imports_no_driving_code():
     code = "import gnn_agent, gnn_agent.cli, sys; print([m for m in sys.modules if 'highway' in m or '.driving' in m])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+    # the parser of `compare --scene` reads the driving options; highway-env and SB3 load only when one runs
+    code = ("import sys; from gnn_agent.cli import build_parser; build_parser(); "
+            "print([m for m in sys.modules if 'highway' in m or 'stable_baselines3' in m])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_frames_round_trip_and_keep_absent_rows_zero():
@@ -254,3 +259,82 @@ def test_frames_are_drawn_under_the_dummy_video_driver(monkeypatch):
     frame = render(env)
     assert frame.shape == (150, 600, 3) and frame.mean() > 20  # the grey road, not a black frame
     env.close()
+
+
+# ------------------------------------------------------------ SB3 baselines and the CLI
+def test_ppo_updates_fill_the_step_budget_exactly_or_nearly():
+    from gnn_agent.driving import baselines
+
+    for steps in (60, 3000, 6000, 20_000):
+        n = baselines.ppo_n_steps(steps)
+        assert abs(n - baselines.PPO_ROLLOUT) <= baselines.PPO_ROLLOUT // 2 or steps < baselines.PPO_ROLLOUT
+        assert steps - n < (steps // n) * n <= steps  # whole updates, none past the budget
+    assert baselines.ppo_n_steps(6000) == 750
+    assert baselines.parse("dqn", 6000) == ("dqn", 6000) and baselines.parse("ppo-20000", 1) == ("ppo", 20000)
+    assert baselines.parse("gnn-mpc", 1) is None
+    with pytest.raises(ValueError, match="dqn-STEPS"):
+        baselines.parse("dqn-x", 1)
+
+
+@needs_highway
+@pytest.mark.parametrize("name", ["highway", "intersection"])
+def test_the_baselines_view_has_the_same_traffic_as_the_models_view(name):
+    """The baselines read the env's normalized observation; a seed gives the same episode in both views."""
+    from gnn_agent.driving import baselines
+
+    s = scene(name)
+    out = []
+    for env in (make_env(name), baselines.make_env(name)):
+        env.reset(seed=10_000)
+        rewards = [env.step(s.idle)[1] for _ in range(6)]
+        out.append((rewards, env.unwrapped.vehicle.position.copy()))
+        env.close()
+    assert out[0][0] == out[1][0]
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+@needs_highway
+def test_compare_scene_highway_writes_the_driving_report_and_a_rerun_does_not_retrain(tmp_path, monkeypatch,
+                                                                                    capsys):
+    import json
+    import tempfile
+
+    from gnn_agent import cli
+    from gnn_agent.driving import baselines
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger litters
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "highway"
+    argv = ["compare", "--scene", "highway", "--out", str(out), "--transitions", "60", "--test-transitions", "30",
+            "--train-steps", "5", "--episodes", "2", "--population", "8", "--iterations", "1",
+            "--methods", "random,idle,dqn,ppo-40,gnn-mpc"]
+    assert cli.main(argv) == 0
+    assert f"report: {out / 'report.md'}" in capsys.readouterr().out
+    report = (out / "report.md").read_text()
+    for method in ("random", "idle", "dqn-60", "ppo-40", "gnn-mpc"):
+        assert f"| {method} |" in report, method
+    rows = json.loads((out / "rows.json").read_text())["rows"]
+    assert [r["episodes"] for r in rows] == [2] * 5
+    assert (out / "gnn-mpc.gif").exists() and (out / "returns.png").exists()
+    assert not list((tmp_path / "tmp").glob("SB3-*"))  # no empty SB3-<date> log folders
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a rerun with the same settings retrained")
+
+    monkeypatch.setattr(baselines, "train", no_training)
+    monkeypatch.setattr(train, "train", no_training)
+    assert cli.main(argv) == 0
+    assert json.loads((out / "rows.json").read_text())["rows"] == rows
+
+
+def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path, capsys):
+    from gnn_agent import cli, compare
+
+    calls = []
+    monkeypatch.setattr(compare, "run_compare", lambda out, **kw: calls.append((out, kw)) or tmp_path / "r.md")
+    assert cli.main(["compare"]) == 0
+    assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS})]
+    assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
+    assert "--full and --presets are options of the billiards comparison" in capsys.readouterr().err

@@ -128,9 +128,21 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import run_compare
+    if args.scene != "billiards":  # a driving scene (docs/driving.md)
+        from .driving import report
 
-    print(f"report: {run_compare(args.out, quick=not args.full, seed=args.seed, presets=args.presets)}")
+        if args.full or args.presets is not None:
+            raise ValueError("--full and --presets are options of the billiards comparison, not of --scene "
+                             f"{args.scene}")
+        cfg = report.settings(args, scene=args.scene, seed=args.seed)
+        out = args.out or report.DEFAULT_OUT.format(scene=args.scene)
+        report.run(cfg, out, data_dir=args.data)
+        print(f"report: {Path(out) / 'report.md'}")
+        return 0
+    from .compare import PRESETS, run_compare
+
+    out = args.out or "reports/compare"
+    print(f"report: {run_compare(out, quick=not args.full, seed=args.seed, presets=args.presets or PRESETS)}")
     return 0
 
 
@@ -238,15 +250,23 @@ def _add_ppo(sub) -> None:
 
 def _add_compare(sub) -> None:
     from .compare import PRESETS as COMPARE_PRESETS
+    from .driving import report
 
-    cmp_ = sub.add_parser("compare", help="PPO vs MPC: collision rate against environment samples")
+    cmp_ = sub.add_parser("compare", help="PPO vs MPC: collision rate against environment samples (billiards); "
+                                          "with --scene highway|intersection the driving comparison")
+    cmp_.add_argument("--scene", default="billiards", choices=["billiards", *sorted(report.SCENES)],
+                      help="billiards: the avoidance presets; highway, intersection: highway-env (docs/driving.md)")
     mode = cmp_.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true", help="small budgets, a few minutes (the default)")
     mode.add_argument("--full", action="store_true", help="PPO up to 1e6 steps, GNN datasets up to 1e5 transitions")
-    cmp_.add_argument("--presets", nargs="+", default=list(COMPARE_PRESETS), choices=COMPARE_PRESETS,
-                      help="presets to compare on")
+    cmp_.add_argument("--presets", nargs="+", default=None, choices=COMPARE_PRESETS,
+                      help=f"billiards presets to compare on (default: {' '.join(COMPARE_PRESETS)})")
     cmp_.add_argument("--seed", type=nonnegative_int, default=0, help="seed of data, training and evaluation")
-    cmp_.add_argument("--out", default="reports/compare", help="report directory; a rerun continues it")
+    cmp_.add_argument("--out", default=None, help="report directory; a rerun continues it (default: reports/compare; "
+                      f"with a driving scene {report.DEFAULT_OUT.replace('{scene}', 'SCENE')})")
+    driving = cmp_.add_argument_group("driving scenes (--scene highway|intersection)")
+    report.add_arguments(driving, skip=("scene", "seed"))
+    driving.add_argument("--data", default=None, help="folder for the recorded windows (default: --out)")
     cmp_.set_defaults(func=cmd_compare)
 
 

@@ -16,14 +16,17 @@ import json
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from billiards_env.arguments import ArgumentParser
+
+from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
-from . import data, train
+from . import baselines, data, train
 from .adapter import SCENES, scene
 from .model import load_model, save_model
 from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
@@ -31,21 +34,58 @@ from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
 EVAL_SEED = 10_000
 TEST_SEED = 100_000
+#: the report folder of a scene when none is named
+DEFAULT_OUT = "reports/driving/{scene}"
+
+
+#: every method of the comparison; ``dqn`` and ``ppo`` train for ``transitions`` steps, ``dqn-N`` and
+#: ``ppo-N`` for N (driving.baselines)
+METHODS = ("random", "idle", "dqn", "ppo", "gnn-mpc")
+
+
+def method_names(text: str) -> str:
+    """Comma-separated methods: random, idle, gnn-mpc, dqn, ppo, dqn-N, ppo-N."""
+    names = [x for x in text.split(",") if x]
+    try:
+        bad = [m for m in names if m not in METHODS and baselines.parse(m, 1) is None]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown methods {bad}; choose from {', '.join(METHODS)}, dqn-N, ppo-N")
+    return ",".join(names)
+
+
+def scene_name(text: str) -> str:
+    """A name of :data:`SCENES`."""
+    if text not in SCENES:
+        raise argparse.ArgumentTypeError(f"unknown scene {text!r}; choose from {', '.join(sorted(SCENES))}")
+    return text
 
 
 @dataclass
 class Settings:
-    scene: str = "highway"
-    transitions: int = 10_000
-    test_transitions: int = 2_000
-    train_steps: int = 2_000
-    episodes: int = 50
-    horizon: int = 5
-    population: int = 64
-    iterations: int = 3
-    crash_cost: float = 10.0
-    methods: tuple[str, ...] = ("random", "idle", "gnn-mpc")
-    seed: int = 0
+    scene: str = option("highway", "driving scene: highway (highway-fast-v0) or intersection (intersection-v0)",
+                        scene_name)
+    transitions: int = option(10_000, "training transitions recorded for the GNN (and the steps of dqn, ppo)",
+                              positive_int)
+    test_transitions: int = option(2_000, "test transitions recorded for the world-model figures", positive_int)
+    train_steps: int = option(2_000, "GNN training steps", positive_int)
+    episodes: int = option(50, f"evaluation episodes per method, seeds {EVAL_SEED}..", positive_int)
+    horizon: int = option(5, "MPC planning horizon (steps)", positive_int)
+    population: int = option(64, "CEM candidates per iteration", positive_int)
+    iterations: int = option(3, "CEM iterations per decision", positive_int)
+    crash_cost: float = option(10.0, "planner cost of a crash (the episode it ends)", nonnegative_float)
+    methods: str = option(",".join(METHODS), "comma-separated methods (dqn-N, ppo-N: SB3 trained for N steps)",
+                          method_names)
+    seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)
+
+    def method_list(self) -> list[str]:
+        """The methods, ``dqn`` and ``ppo`` named by their step budget (``dqn-6000``)."""
+        out = []
+        for m in self.methods.split(","):
+            b = baselines.parse(m, self.transitions)
+            out.append(f"{b[0]}-{b[1]}" if b else m)
+        return list(dict.fromkeys(out))
 
 
 def _stage(path: Path, key: dict, make, load, save):
@@ -57,6 +97,15 @@ def _stage(path: Path, key: dict, make, load, save):
     save(obj, path)
     write_json(key_path, key)
     return obj
+
+
+def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
+    """An SB3 baseline trained (or reloaded) and the path of its weights."""
+    weights = out / f"{algo}-{steps}.safetensors"
+    key = {"algo": algo, "steps": steps, "seed": seed, "hyperparameters": baselines.hyperparameters(algo, steps)}
+    model = _stage(weights, key, lambda: baselines.train(algo, name, steps, seed=seed),
+                   lambda p: baselines.load(algo, name, steps, p, seed=seed), baselines.save)
+    return model, weights
 
 
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
@@ -94,12 +143,19 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     world = DrivingWorldModel(model)
     cem = CEMConfig(horizon=cfg.horizon, population=cfg.population, elites=8, iterations=cfg.iterations)
     rows, gif = [], None
-    for method in cfg.methods:
-        policy = {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle),
-                  "gnn-mpc": lambda: MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)}[method]()
+    for method in cfg.method_list():
         key: dict = {"episodes": cfg.episodes}
-        if method == "gnn-mpc":
+        env = None
+        baseline = baselines.parse(method, cfg.transitions)
+        if baseline:
+            sb3, weights = timed(f"train_{method}", lambda b=baseline: _baseline(out, s.name, *b, cfg.seed))
+            policy, env = baselines.SB3Driver(sb3), baselines.make_env(s.name)
+            key.update(weights=sha256_file(weights))
+        elif method == "gnn-mpc":
+            policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
             key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+        else:
+            policy = {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
         path = out / f"episodes-{method}.json"
         key_path = path.with_name(path.name + ".key.json")
         episodes = None
@@ -107,15 +163,17 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             episodes = [Episode(**e) for e in json.loads(path.read_text())]
         if episodes is None:
             start = time.perf_counter()
-            episodes = [run_episode(s.name, policy, EVAL_SEED + i) for i in range(cfg.episodes)]
+            episodes = [run_episode(s.name, policy, EVAL_SEED + i, env=env) for i in range(cfg.episodes)]
             timings[f"episodes_{method}"] = round(time.perf_counter() - start, 1)
             write_json(path, [asdict(e) for e in episodes])
             write_json(key_path, key)
+        if env is not None:
+            env.close()
         row = summarize(method, episodes)
         rows.append(row)
         log(f"{method}: return {row['return']:.2f} +- {row['return_ci']:.2f}, crashes {row['crash_rate']:.2f}, "
             f"arrivals {row['arrival_rate']:.2f}, latency {row['latency_median_ms']:.1f} ms")
-    if "gnn-mpc" in cfg.methods:
+    if "gnn-mpc" in cfg.method_list():
         policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
         gif = run_episode(s.name, policy, EVAL_SEED, record=True)
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
@@ -167,6 +225,8 @@ def _markdown(result: dict, gif: bool) -> str:
     lines += ["", f"Collision AUC (1 step, from recorded states): {m['collision_auc']:.3f} "
               f"({m['collision_positives']} crashes in {m['collision_samples']} steps).", "",
               "## Policies", "",
+              "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters and normalized "
+              "observation) trained for N environment steps; the same seeded episodes as every row.", "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
@@ -181,23 +241,21 @@ def _markdown(result: dict, gif: bool) -> str:
     return "\n".join(lines)
 
 
+def add_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
+    """The options of :class:`Settings` (all but ``skip``), with their defaults and help."""
+    add_options(parser, Settings, [f.name for f in fields(Settings) if f.name not in skip])
+
+
+def settings(args: argparse.Namespace, **overrides) -> Settings:
+    return from_args(Settings, args, **overrides)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gnn_agent.driving", description=__doc__.split("\n\n")[0])
-    d = Settings()
-    p.add_argument("--scene", choices=sorted(SCENES), default=d.scene)
-    p.add_argument("--out", required=True)
+    p = ArgumentParser(prog="python -m gnn_agent.driving", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.add_argument("--out", default=None, help=f"report folder; a rerun continues it (default: {DEFAULT_OUT})")
     p.add_argument("--data", default=None, help="folder for the recorded windows (default: --out)")
-    for name in ("transitions", "test_transitions", "train_steps", "episodes", "horizon", "population", "iterations",
-                 "seed"):
-        p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-    p.add_argument("--crash-cost", type=float, default=d.crash_cost)
-    p.add_argument("--methods", default=",".join(d.methods), help="comma-separated: random, idle, gnn-mpc")
     a = p.parse_args(argv)
-    methods = tuple(x for x in a.methods.split(",") if x)
-    bad = set(methods) - {"random", "idle", "gnn-mpc"}
-    if bad:
-        p.error(f"unknown methods {sorted(bad)}")
-    settings = Settings(a.scene, a.transitions, a.test_transitions, a.train_steps, a.episodes, a.horizon,
-                        a.population, a.iterations, a.crash_cost, methods, a.seed)
-    run(settings, a.out, data_dir=a.data)
+    cfg = settings(a)
+    run(cfg, a.out or DEFAULT_OUT.format(scene=cfg.scene), data_dir=a.data)
     return 0

@@ -1,0 +1,127 @@
+"""SB3 DQN and PPO on the driving scenes: the model-free rows of the comparison (docs/driving.md section 3).
+
+Both use SB3's standard ``MlpPolicy`` on the scene's own observation, flattened: highway-env's
+default Kinematics observation, normalized (highway-fast-v0: 5 vehicles x [presence, x, y, vx, vy];
+intersection-v0: 15 vehicles x 7 features), which is what highway-env's own SB3 scripts train on.
+The model's unnormalized rows (:func:`adapter.make_env`) would hand an MLP road coordinates in the
+hundreds of metres. The observation config draws no random numbers, so a seed gives the same traffic
+in both views (tested), and the baselines are evaluated on the GNN-MPC's seeded episodes.
+
+Hyperparameters are highway-env's own for highway-fast-v0: DQN from its README quick start, PPO
+from its ``scripts/sb3_highway_ppo.py``, which collects 768 steps per update over 6 workers; here one
+env collects the same ~768 steps per update, rounded so that the updates fill the step budget exactly.
+The trained policy's weights are kept as safetensors (no pickle), so a rerun does not retrain.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from ..extras import require
+from .adapter import scene
+
+ALGOS = ("dqn", "ppo")
+#: highway-env's README quick start (DQN on highway-fast-v0)
+DQN_KWARGS: dict[str, Any] = {"policy_kwargs": {"net_arch": [256, 256]}, "learning_rate": 5e-4, "buffer_size": 15000,
+                              "learning_starts": 200, "batch_size": 32, "gamma": 0.8, "train_freq": 1,
+                              "gradient_steps": 1, "target_update_interval": 50}
+#: highway-env's scripts/sb3_highway_ppo.py (n_steps: see :func:`ppo_n_steps`)
+PPO_KWARGS: dict[str, Any] = {"policy_kwargs": {"net_arch": {"pi": [256, 256], "vf": [256, 256]}},
+                              "batch_size": 64, "n_epochs": 10, "learning_rate": 5e-4, "gamma": 0.8}
+#: steps per PPO update in highway-env's script (6 workers x 128)
+PPO_ROLLOUT = 768
+
+
+def ppo_n_steps(steps: int) -> int:
+    """Steps per PPO update near :data:`PPO_ROLLOUT` whose whole updates fit ``steps`` (SB3 finishes an
+    update it has started, so 768 would overshoot a budget of 6,000 by 144 steps)."""
+    return max(1, steps // max(1, round(steps / PPO_ROLLOUT)))
+
+
+def hyperparameters(algo: str, steps: int) -> dict[str, Any]:
+    if algo == "dqn":
+        return dict(DQN_KWARGS)
+    if algo == "ppo":
+        return {**PPO_KWARGS, "n_steps": ppo_n_steps(steps)}
+    raise ValueError(f"unknown baseline {algo!r}; available: {list(ALGOS)}")
+
+
+def make_env(name: str, **config: Any):
+    """The scene with its own (normalized Kinematics) observation, flattened."""
+    require("driving")
+    require("ppo")
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the ids)
+
+    s = scene(name)
+    return gym.wrappers.FlattenObservation(gym.make(s.env_id, config={**dict(s.overrides), **config}))
+
+
+def _model(algo: str, env, steps: int, seed: int):
+    from stable_baselines3 import DQN, PPO
+    from stable_baselines3.common.logger import Logger
+
+    cls = {"dqn": DQN, "ppo": PPO}[algo]
+    model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **hyperparameters(algo, steps))
+    # SB3's default logger (configure(None)) makes an empty /tmp/SB3-<date> folder on every learn()
+    model.set_logger(Logger(None, []))
+    return model
+
+
+def train(algo: str, name: str, steps: int, seed: int = 0):
+    """An SB3 model trained for ``steps`` environment steps on the scene (training episodes are
+    seeded from ``seed``; the evaluation seeds are far from them)."""
+    env = make_env(name)
+    model = _model(algo, env, steps, seed)
+    model.learn(total_timesteps=steps)
+    return model
+
+
+def save(model, path: str | os.PathLike) -> None:
+    from safetensors.torch import save as save_bytes
+
+    from ..storage import atomic_write
+
+    state = {k: v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
+    atomic_write(path, save_bytes(state))
+
+
+def load(algo: str, name: str, steps: int, path: str | os.PathLike, seed: int = 0):
+    """The model :func:`train` made, with the weights :func:`save` wrote."""
+    from pathlib import Path
+
+    from safetensors.torch import load as load_bytes
+
+    model = _model(algo, make_env(name), steps, seed)
+    model.policy.load_state_dict(load_bytes(Path(path).read_bytes()))
+    return model
+
+
+class SB3Driver:
+    """The greedy action of an SB3 model; its observation is :func:`make_env`'s."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, obs: np.ndarray) -> int:
+        return int(self.model.predict(obs, deterministic=True)[0])
+
+    def reset(self, seed: int) -> None:
+        pass
+
+
+def parse(method: str, default_steps: int) -> tuple[str, int] | None:
+    """``"dqn"`` -> ``("dqn", default_steps)``, ``"ppo-20000"`` -> ``("ppo", 20000)``; None for the
+    other methods."""
+    algo, _, steps = method.partition("-")
+    if algo not in ALGOS:
+        return None
+    if not steps:
+        return algo, default_steps
+    if not steps.isdigit() or int(steps) < 1:
+        raise ValueError(f"bad baseline {method!r}: {algo} or {algo}-STEPS")
+    return algo, int(steps)
+
