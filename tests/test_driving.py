@@ -338,3 +338,43 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
     assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS})]
     assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
     assert "--full and --presets are options of the billiards comparison" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ two controlled vehicles
+@needs_highway
+def test_each_controlled_vehicle_sees_its_own_rows():
+    from gnn_agent.driving import multi
+
+    env = multi.make_env()
+    obs, _ = env.reset(seed=10_000)
+    cars = env.unwrapped.controlled_vehicles
+    assert len(obs) == len(cars) == 2 and cars[0] is not cars[1]
+    for o, car in zip(obs, cars):
+        rows, vehicles = road_rows(env, 10, car)
+        np.testing.assert_allclose(o, rows, atol=1e-4)
+        assert vehicles[0] is car
+    obs, *_ = env.step((1, 1))  # a tuple: one meta-action per car
+    assert len(obs) == 2 and obs[0].shape == (10, 7)
+    env.close()
+
+
+@needs_highway
+def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent.driving import multi, report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
+                          population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3)
+    result = report.run(cfg, tmp_path, log=lambda *_: None)
+    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc"]
+    for r in result["pair_rows"]:
+        episodes = [multi.PairEpisode(**e) for e in
+                    json.loads((tmp_path / f"pair-episodes-{r['method']}.json").read_text())]
+        assert len(episodes) == 3 and all(len(e.crashed) == len(e.arrived) == 2 for e in episodes)
+        assert r["car_crash_rate"] == sum(sum(e.crashed) for e in episodes) / 6
+        assert r["pair_crash_rate"] == sum(any(e.crashed) for e in episodes) / 3
+        assert all(1 <= e.steps <= 13 for e in episodes)  # 13 s at one decision per second
+    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in (tmp_path / "report.md").read_text()

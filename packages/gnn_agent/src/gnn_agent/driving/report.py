@@ -26,7 +26,7 @@ from billiards_env.arguments import ArgumentParser
 from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
-from . import baselines, data, train
+from . import baselines, data, multi, train
 from .adapter import SCENES, scene
 from .model import load_model, save_model
 from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
@@ -41,6 +41,8 @@ DEFAULT_OUT = "reports/driving/{scene}"
 #: every method of the comparison; ``dqn`` and ``ppo`` train for ``transitions`` steps, ``dqn-N`` and
 #: ``ppo-N`` for N (driving.baselines)
 METHODS = ("random", "idle", "dqn", "ppo", "gnn-mpc")
+#: the methods of the two-car episodes
+PAIR_METHODS = ("random", "idle", "gnn-mpc")
 
 
 def method_names(text: str) -> str:
@@ -77,6 +79,8 @@ class Settings:
     crash_cost: float = option(10.0, "planner cost of a crash (the episode it ends)", nonnegative_float)
     methods: str = option(",".join(METHODS), "comma-separated methods (dqn-N, ppo-N: SB3 trained for N steps)",
                           method_names)
+    pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
+                                "intersection only) for random, idle, gnn-mpc", nonnegative_int)
     seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)
 
     def method_list(self) -> list[str]:
@@ -97,6 +101,25 @@ def _stage(path: Path, key: dict, make, load, save):
     save(obj, path)
     write_json(key_path, key)
     return obj
+
+
+def _driver(method: str, s, world, cem: CEMConfig, crash_cost: float):
+    if method == "gnn-mpc":
+        return MPCDriver(world, s.name, cem, crash_cost=crash_cost)
+    return {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
+
+
+def _episodes(path: Path, key: dict, cls, timings: dict, make) -> list:
+    """The episodes in ``path`` if its sidecar key matches, else ``make()``'s, saved with the key."""
+    key_path = path.with_name(path.name + ".key.json")
+    if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
+        return [cls(**e) for e in json.loads(path.read_text())]
+    start = time.perf_counter()
+    episodes = make()
+    timings[path.stem] = round(time.perf_counter() - start, 1)
+    write_json(path, [asdict(e) for e in episodes])
+    write_json(key_path, key)
+    return episodes
 
 
 def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
@@ -151,33 +174,37 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             sb3, weights = timed(f"train_{method}", lambda b=baseline: _baseline(out, s.name, *b, cfg.seed))
             policy, env = baselines.SB3Driver(sb3), baselines.make_env(s.name)
             key.update(weights=sha256_file(weights))
-        elif method == "gnn-mpc":
-            policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
-            key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
         else:
-            policy = {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
-        path = out / f"episodes-{method}.json"
-        key_path = path.with_name(path.name + ".key.json")
-        episodes = None
-        if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
-            episodes = [Episode(**e) for e in json.loads(path.read_text())]
-        if episodes is None:
-            start = time.perf_counter()
-            episodes = [run_episode(s.name, policy, EVAL_SEED + i, env=env) for i in range(cfg.episodes)]
-            timings[f"episodes_{method}"] = round(time.perf_counter() - start, 1)
-            write_json(path, [asdict(e) for e in episodes])
-            write_json(key_path, key)
+            policy = _driver(method, s, world, cem, cfg.crash_cost)
+            if method == "gnn-mpc":
+                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+        episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
+            run_episode(s.name, p, EVAL_SEED + i, env=e) for i in range(cfg.episodes)])
         if env is not None:
             env.close()
         row = summarize(method, episodes)
         rows.append(row)
         log(f"{method}: return {row['return']:.2f} +- {row['return_ci']:.2f}, crashes {row['crash_rate']:.2f}, "
             f"arrivals {row['arrival_rate']:.2f}, latency {row['latency_median_ms']:.1f} ms")
+    pair_rows = []
+    if cfg.pair_episodes and s.name == multi.SCENE:
+        for method in [m for m in cfg.method_list() if m in PAIR_METHODS]:
+            key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
+            if method == "gnn-mpc":
+                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+            episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode, timings, lambda m=method: [
+                multi.run_episode([_driver(m, s, world, cem, cfg.crash_cost) for _ in range(2)], EVAL_SEED + i)
+                for i in range(cfg.pair_episodes)])
+            row = multi.summarize(method, episodes)
+            pair_rows.append(row)
+            log(f"pair {method}: crash (either car) {row['pair_crash_rate']:.2f}, both arrived "
+                f"{row['both_arrived_rate']:.2f}, car arrivals {row['car_arrival_rate']:.2f}")
     if "gnn-mpc" in cfg.method_list():
         policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
         gif = run_episode(s.name, policy, EVAL_SEED, record=True)
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
-    result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "timings_s": timings,
+    result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "pair_rows": pair_rows,
+              "timings_s": timings,
               "seconds": round(time.perf_counter() - t0, 1), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
     write_json(out / "rows.json", result)
     if rows:
@@ -234,6 +261,24 @@ def _markdown(result: dict, gif: bool) -> str:
         lines.append(f"| {r['method']} | {r['return']:.2f} +- {r['return_ci']:.2f} | {r['crash_rate']:.2f} "
                      f"[{lo:.2f}, {hi:.2f}] | {r['arrival_rate']:.2f} | {r['steps']:.1f} | "
                      f"{r['latency_median_ms']:.1f} / {r['latency_p95_ms']:.1f} |")
+    if result["pair_rows"]:
+        lines += ["", f"## Two controlled vehicles ({multi.ENV_ID})", "",
+                  f"{cfg['pair_episodes']} seeded episodes (seeds {EVAL_SEED}..); each car plans with the same GNN "
+                  "on its own ego-centric graph. The episode ends when either car crashes. Rates with Wilson 95% "
+                  "intervals; per car: over the 2 x episodes car-episodes.", "",
+                  "| method | return (95% CI) | crash, either car | both arrived | crash rate per car | "
+                  "arrival rate per car | steps | decision ms per car (median / p95) |",
+                  "|---|---|---|---|---|---|---|---|"]
+
+        def rate(r, name):
+            lo, hi = r[name.replace("_rate", "_ci")]
+            return f"{r[name]:.2f} [{lo:.2f}, {hi:.2f}]"
+
+        for r in result["pair_rows"]:
+            lines.append(f"| {r['method']} | {r['return']:.2f} +- {r['return_ci']:.2f} | {rate(r, 'pair_crash_rate')} | "
+                         f"{rate(r, 'both_arrived_rate')} | {rate(r, 'car_crash_rate')} | "
+                         f"{rate(r, 'car_arrival_rate')} | {r['steps']:.1f} | {r['latency_median_ms']:.1f} / "
+                         f"{r['latency_p95_ms']:.1f} |")
     lines += ["", "![returns](returns.png)", ""]
     if gif:
         lines += ["One GNN-MPC episode (seed 10000):", "", "![gnn-mpc](gnn-mpc.gif)", ""]
