@@ -378,3 +378,14 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
         assert r["pair_crash_rate"] == sum(any(e.crashed) for e in episodes) / 3
         assert all(1 <= e.steps <= 13 for e in episodes)  # 13 s at one decision per second
     assert "## Two controlled vehicles (intersection-multi-agent-v0)" in (tmp_path / "report.md").read_text()
+
+
+def test_compare_scene_says_first_that_the_baselines_need_sb3(monkeypatch, tmp_path, capsys):
+    from gnn_agent import cli
+
+    for name in [m for m in sys.modules if m == "stable_baselines3" or m.startswith("stable_baselines3.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    assert cli.main(["compare", "--scene", "highway", "--out", str(tmp_path / "r")]) == 2
+    assert 'pip install "gnn-agent[ppo]"' in capsys.readouterr().err
+    assert not any(tmp_path.rglob("*"))  # nothing recorded or trained first

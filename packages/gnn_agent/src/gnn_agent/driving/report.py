@@ -23,6 +23,7 @@ import numpy as np
 
 from billiards_env.arguments import ArgumentParser
 
+from ..extras import require
 from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
@@ -133,6 +134,9 @@ def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
 
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
     s, cfg = scene(settings.scene), settings
+    require("driving")  # before minutes of recording and training, not at the first row that needs it
+    if any(baselines.parse(m, 1) for m in cfg.method_list()):
+        require("ppo")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     src = Path(data_dir) if data_dir else out
