@@ -233,6 +233,7 @@ def test_the_cost_prefers_speed_and_fears_crashes():
 def test_intervals():
     lo, hi = mpc.wilson(0, 50)
     assert lo == pytest.approx(0.0, abs=1e-12) and 0.05 < hi < 0.09
+    assert f"{mpc.wilson(0, 30)[0]:.2f}" == "0.00" and mpc.wilson(30, 30)[1] <= 1.0  # not -0.00 in a report
     m, ci = mpc.mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0 and ci == pytest.approx(1.96 / np.sqrt(3))
 
