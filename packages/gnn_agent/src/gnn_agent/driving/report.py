@@ -1,12 +1,13 @@
-"""The driving comparison: data, world model, seeded episodes, report (docs/driving.md section 4).
+"""The driving comparison: data, world model, seeded episodes, report (docs/driving.md section 3).
 
-``python -m gnn_agent.driving --scene highway --out reports/driving/highway`` records
-ground-truth windows (sticky random actions), trains the vehicle GNN, measures it
-against constant velocity on a test recording, evaluates random, always-IDLE and
-GNN-MPC on the same seeded episodes, and writes ``report.md`` (table with 95%
-intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode. Every
-stage is kept in the output folder (``train.npz``, ``test.npz``, ``model.safetensors``,
-``episodes-METHOD.json``) and reused by a rerun with the same settings.
+``gnn-agent compare --scene highway`` (or ``python -m gnn_agent.driving --scene highway``)
+records ground-truth windows (sticky random actions), trains the vehicle GNN, measures it
+against constant velocity on a test recording, evaluates random, always-IDLE, SB3 DQN and PPO
+(driving.baselines) and GNN-MPC on the same seeded episodes, and on the intersection, with
+``--pair-episodes``, two cars planning with the GNN (driving.multi); it writes ``report.md``
+(tables with 95% intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode.
+Every stage is kept in the output folder (recordings, ``model.safetensors``, the SB3 weights,
+``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun.
 """
 
 from __future__ import annotations
