@@ -339,6 +339,9 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
     assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS})]
     assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
     assert "--full and --presets are options of the billiards comparison" in capsys.readouterr().err
+    assert cli.main(["compare", "--scene", "highway", "--pair-episodes", "3", "--out", str(tmp_path / "h")]) == 2
+    assert "--pair-episodes is for --scene intersection" in capsys.readouterr().err
+    assert not (tmp_path / "h").exists()
 
 
 # ------------------------------------------------------------ two controlled vehicles

@@ -135,6 +135,8 @@ def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
 
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
     s, cfg = scene(settings.scene), settings
+    if cfg.pair_episodes and s.name != multi.SCENE:
+        raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
     require("driving")  # before minutes of recording and training, not at the first row that needs it
     if any(baselines.parse(m, 1) for m in cfg.method_list()):
         require("ppo")
