@@ -263,14 +263,29 @@ def test_frames_are_drawn_under_the_dummy_video_driver(monkeypatch):
 
 
 # ------------------------------------------------------------ SB3 baselines and the CLI
-def test_ppo_updates_fill_the_step_budget_exactly_or_nearly():
+@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
+                    reason='stable-baselines3 (the ppo extra) is not installed: pip install "gnn-agent[ppo]"')
+def test_the_baselines_train_within_their_step_budget(monkeypatch):
+    """SB3's PPO finishes the update it has started: asked for 2,000 steps in updates of 666 it takes
+    2,664; trained_steps gives it the whole updates that fit."""
+    import gymnasium as gym
+
     from gnn_agent.driving import baselines
 
-    for steps in (60, 3000, 6000, 20_000):
-        n = baselines.ppo_n_steps(steps)
-        assert abs(n - baselines.PPO_ROLLOUT) <= baselines.PPO_ROLLOUT // 2 or steps < baselines.PPO_ROLLOUT
-        assert steps - n < (steps // n) * n <= steps  # whole updates, none past the budget
-    assert baselines.ppo_n_steps(6000) == 750
+    torch.set_num_threads(1)
+    assert baselines.ppo_n_steps(6000) == 750 and baselines.trained_steps("ppo", 6000) == 6000
+    assert baselines.trained_steps("ppo", 20_000) == 26 * 769
+    monkeypatch.setattr(baselines, "make_env", lambda name: gym.make("CartPole-v1"))  # fast steps
+    n = baselines.ppo_n_steps(2000)
+    assert 2000 % n and n == 666
+    ppo = baselines.train("ppo", "highway", 2000)
+    assert 2000 - n < ppo.num_timesteps <= 2000
+    assert baselines.train("dqn", "highway", 300).num_timesteps == 300
+
+
+def test_baseline_method_names():
+    from gnn_agent.driving import baselines
+
     assert baselines.parse("dqn", 6000) == ("dqn", 6000) and baselines.parse("ppo-20000", 1) == ("ppo", 20000)
     assert baselines.parse("gnn-mpc", 1) is None
     with pytest.raises(ValueError, match="dqn-STEPS"):

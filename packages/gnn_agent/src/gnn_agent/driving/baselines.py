@@ -36,9 +36,18 @@ PPO_ROLLOUT = 768
 
 
 def ppo_n_steps(steps: int) -> int:
-    """Steps per PPO update near :data:`PPO_ROLLOUT` whose whole updates fit ``steps`` (SB3 finishes an
-    update it has started, so 768 would overshoot a budget of 6,000 by 144 steps)."""
+    """Steps per PPO update near :data:`PPO_ROLLOUT`, the budget split into whole updates."""
     return max(1, steps // max(1, round(steps / PPO_ROLLOUT)))
+
+
+def trained_steps(algo: str, steps: int) -> int:
+    """The environment steps a run of budget ``steps`` takes: SB3's PPO collects whole updates until it
+    has reached its total, so it is given the whole updates that fit the budget (6,000 = 8 x 750;
+    20,000: 26 x 769 = 19,994; asking for 20,000 would collect 27 updates, 20,763 steps)."""
+    if algo == "ppo":
+        n = ppo_n_steps(steps)
+        return steps // n * n
+    return steps
 
 
 def hyperparameters(algo: str, steps: int) -> dict[str, Any]:
@@ -76,7 +85,7 @@ def train(algo: str, name: str, steps: int, seed: int = 0):
     seeded from ``seed``; the evaluation seeds are far from them)."""
     env = make_env(name)
     model = _model(algo, env, steps, seed)
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=trained_steps(algo, steps))
     return model
 
 
