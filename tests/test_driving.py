@@ -43,6 +43,11 @@ def test_the_agent_package_imports_no_driving_code():
     code = "import gnn_agent, gnn_agent.cli, sys; print([m for m in sys.modules if 'highway' in m or '.driving' in m])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+    # the parser of `compare --scene` reads the driving options; highway-env and SB3 load only when one runs
+    code = ("import sys; from gnn_agent.cli import build_parser; build_parser(); "
+            "print([m for m in sys.modules if 'highway' in m or 'stable_baselines3' in m])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_frames_round_trip_and_keep_absent_rows_zero():
@@ -228,6 +233,7 @@ def test_the_cost_prefers_speed_and_fears_crashes():
 def test_intervals():
     lo, hi = mpc.wilson(0, 50)
     assert lo == pytest.approx(0.0, abs=1e-12) and 0.05 < hi < 0.09
+    assert f"{mpc.wilson(0, 30)[0]:.2f}" == "0.00" and mpc.wilson(30, 30)[1] <= 1.0  # not -0.00 in a report
     m, ci = mpc.mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0 and ci == pytest.approx(1.96 / np.sqrt(3))
 
@@ -254,3 +260,151 @@ def test_frames_are_drawn_under_the_dummy_video_driver(monkeypatch):
     frame = render(env)
     assert frame.shape == (150, 600, 3) and frame.mean() > 20  # the grey road, not a black frame
     env.close()
+
+
+# ------------------------------------------------------------ SB3 baselines and the CLI
+@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
+                    reason='stable-baselines3 (the ppo extra) is not installed: pip install "gnn-agent[ppo]"')
+def test_the_baselines_train_within_their_step_budget(monkeypatch):
+    """SB3's PPO finishes the update it has started: asked for 2,000 steps in updates of 666 it takes
+    2,664; trained_steps gives it the whole updates that fit."""
+    import gymnasium as gym
+
+    from gnn_agent.driving import baselines
+
+    torch.set_num_threads(1)
+    assert baselines.ppo_n_steps(6000) == 750 and baselines.trained_steps("ppo", 6000) == 6000
+    assert baselines.trained_steps("ppo", 20_000) == 26 * 769
+    monkeypatch.setattr(baselines, "make_env", lambda name: gym.make("CartPole-v1"))  # fast steps
+    n = baselines.ppo_n_steps(2000)
+    assert 2000 % n and n == 666
+    ppo = baselines.train("ppo", "highway", 2000)
+    assert 2000 - n < ppo.num_timesteps <= 2000
+    assert baselines.train("dqn", "highway", 300).num_timesteps == 300
+
+
+def test_baseline_method_names():
+    from gnn_agent.driving import baselines
+
+    assert baselines.parse("dqn", 6000) == ("dqn", 6000) and baselines.parse("ppo-20000", 1) == ("ppo", 20000)
+    assert baselines.parse("gnn-mpc", 1) is None
+    with pytest.raises(ValueError, match="dqn-STEPS"):
+        baselines.parse("dqn-x", 1)
+
+
+@needs_highway
+@pytest.mark.parametrize("name", ["highway", "intersection"])
+def test_the_baselines_view_has_the_same_traffic_as_the_models_view(name):
+    """The baselines read the env's normalized observation; a seed gives the same episode in both views."""
+    from gnn_agent.driving import baselines
+
+    s = scene(name)
+    out = []
+    for env in (make_env(name), baselines.make_env(name)):
+        env.reset(seed=10_000)
+        rewards = [env.step(s.idle)[1] for _ in range(6)]
+        out.append((rewards, env.unwrapped.vehicle.position.copy()))
+        env.close()
+    assert out[0][0] == out[1][0]
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+@needs_highway
+def test_compare_scene_highway_writes_the_driving_report_and_a_rerun_does_not_retrain(tmp_path, monkeypatch,
+                                                                                    capsys):
+    import json
+    import tempfile
+
+    from gnn_agent import cli
+    from gnn_agent.driving import baselines
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger litters
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "highway"
+    argv = ["compare", "--scene", "highway", "--out", str(out), "--transitions", "60", "--test-transitions", "30",
+            "--train-steps", "5", "--episodes", "2", "--population", "8", "--iterations", "1",
+            "--methods", "random,idle,dqn,ppo-40,gnn-mpc"]
+    assert cli.main(argv) == 0
+    assert f"report: {out / 'report.md'}" in capsys.readouterr().out
+    report = (out / "report.md").read_text()
+    for method in ("random", "idle", "dqn-60", "ppo-40", "gnn-mpc"):
+        assert f"| {method} |" in report, method
+    rows = json.loads((out / "rows.json").read_text())["rows"]
+    assert [r["episodes"] for r in rows] == [2] * 5
+    assert (out / "gnn-mpc.gif").exists() and (out / "returns.png").exists()
+    assert not list((tmp_path / "tmp").glob("SB3-*"))  # no empty SB3-<date> log folders
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a rerun with the same settings retrained")
+
+    monkeypatch.setattr(baselines, "train", no_training)
+    monkeypatch.setattr(train, "train", no_training)
+    assert cli.main(argv) == 0
+    assert json.loads((out / "rows.json").read_text())["rows"] == rows
+
+
+def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path, capsys):
+    from gnn_agent import cli, compare
+
+    calls = []
+    monkeypatch.setattr(compare, "run_compare", lambda out, **kw: calls.append((out, kw)) or tmp_path / "r.md")
+    assert cli.main(["compare"]) == 0
+    assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS})]
+    assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
+    assert "--full and --presets are options of the billiards comparison" in capsys.readouterr().err
+    assert cli.main(["compare", "--scene", "highway", "--pair-episodes", "3", "--out", str(tmp_path / "h")]) == 2
+    assert "--pair-episodes is for --scene intersection" in capsys.readouterr().err
+    assert not (tmp_path / "h").exists()
+
+
+# ------------------------------------------------------------ two controlled vehicles
+@needs_highway
+def test_each_controlled_vehicle_sees_its_own_rows():
+    from gnn_agent.driving import multi
+
+    env = multi.make_env()
+    obs, _ = env.reset(seed=10_000)
+    cars = env.unwrapped.controlled_vehicles
+    assert len(obs) == len(cars) == 2 and cars[0] is not cars[1]
+    for o, car in zip(obs, cars):
+        rows, vehicles = road_rows(env, 10, car)
+        np.testing.assert_allclose(o, rows, atol=1e-4)
+        assert vehicles[0] is car
+    obs, *_ = env.step((1, 1))  # a tuple: one meta-action per car
+    assert len(obs) == 2 and obs[0].shape == (10, 7)
+    env.close()
+
+
+@needs_highway
+def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent.driving import multi, report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
+                          population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3)
+    result = report.run(cfg, tmp_path, log=lambda *_: None)
+    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc"]
+    for r in result["pair_rows"]:
+        episodes = [multi.PairEpisode(**e) for e in
+                    json.loads((tmp_path / f"pair-episodes-{r['method']}.json").read_text())]
+        assert len(episodes) == 3 and all(len(e.crashed) == len(e.arrived) == 2 for e in episodes)
+        assert r["car_crash_rate"] == sum(sum(e.crashed) for e in episodes) / 6
+        assert r["pair_crash_rate"] == sum(any(e.crashed) for e in episodes) / 3
+        assert all(1 <= e.steps <= 13 for e in episodes)  # 13 s at one decision per second
+    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in (tmp_path / "report.md").read_text()
+
+
+def test_compare_scene_says_first_that_the_baselines_need_sb3(monkeypatch, tmp_path, capsys):
+    from gnn_agent import cli
+
+    for name in [m for m in sys.modules if m == "stable_baselines3" or m.startswith("stable_baselines3.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    assert cli.main(["compare", "--scene", "highway", "--out", str(tmp_path / "r")]) == 2
+    assert 'pip install "gnn-agent[ppo]"' in capsys.readouterr().err
+    assert not any(tmp_path.rglob("*"))  # nothing recorded or trained first

@@ -1,12 +1,13 @@
-"""The driving comparison: data, world model, seeded episodes, report (docs/driving.md section 4).
+"""The driving comparison: data, world model, seeded episodes, report (docs/driving.md section 3).
 
-``python -m gnn_agent.driving --scene highway --out reports/driving/highway`` records
-ground-truth windows (sticky random actions), trains the vehicle GNN, measures it
-against constant velocity on a test recording, evaluates random, always-IDLE and
-GNN-MPC on the same seeded episodes, and writes ``report.md`` (table with 95%
-intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode. Every
-stage is kept in the output folder (``train.npz``, ``test.npz``, ``model.safetensors``,
-``episodes-METHOD.json``) and reused by a rerun with the same settings.
+``gnn-agent compare --scene highway`` (or ``python -m gnn_agent.driving --scene highway``)
+records ground-truth windows (sticky random actions), trains the vehicle GNN, measures it
+against constant velocity on a test recording, evaluates random, always-IDLE, SB3 DQN and PPO
+(driving.baselines) and GNN-MPC on the same seeded episodes, and on the intersection, with
+``--pair-episodes``, two cars planning with the GNN (driving.multi); it writes ``report.md``
+(tables with 95% intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode.
+Every stage is kept in the output folder (recordings, ``model.safetensors``, the SB3 weights,
+``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun.
 """
 
 from __future__ import annotations
@@ -16,14 +17,18 @@ import json
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from billiards_env.arguments import ArgumentParser
+
+from ..extras import require
+from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
-from . import data, train
+from . import baselines, data, multi, train
 from .adapter import SCENES, scene
 from .model import load_model, save_model
 from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
@@ -31,21 +36,62 @@ from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
 EVAL_SEED = 10_000
 TEST_SEED = 100_000
+#: the report folder of a scene when none is named
+DEFAULT_OUT = "reports/driving/{scene}"
+
+
+#: every method of the comparison; ``dqn`` and ``ppo`` train for ``transitions`` steps, ``dqn-N`` and
+#: ``ppo-N`` for N (driving.baselines)
+METHODS = ("random", "idle", "dqn", "ppo", "gnn-mpc")
+#: the methods of the two-car episodes
+PAIR_METHODS = ("random", "idle", "gnn-mpc")
+
+
+def method_names(text: str) -> str:
+    """Comma-separated methods: random, idle, gnn-mpc, dqn, ppo, dqn-N, ppo-N."""
+    names = [x for x in text.split(",") if x]
+    try:
+        bad = [m for m in names if m not in METHODS and baselines.parse(m, 1) is None]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown methods {bad}; choose from {', '.join(METHODS)}, dqn-N, ppo-N")
+    return ",".join(names)
+
+
+def scene_name(text: str) -> str:
+    """A name of :data:`SCENES`."""
+    if text not in SCENES:
+        raise argparse.ArgumentTypeError(f"unknown scene {text!r}; choose from {', '.join(sorted(SCENES))}")
+    return text
 
 
 @dataclass
 class Settings:
-    scene: str = "highway"
-    transitions: int = 10_000
-    test_transitions: int = 2_000
-    train_steps: int = 2_000
-    episodes: int = 50
-    horizon: int = 5
-    population: int = 64
-    iterations: int = 3
-    crash_cost: float = 10.0
-    methods: tuple[str, ...] = ("random", "idle", "gnn-mpc")
-    seed: int = 0
+    scene: str = option("highway", "driving scene: highway (highway-fast-v0) or intersection (intersection-v0)",
+                        scene_name)
+    transitions: int = option(10_000, "training transitions recorded for the GNN (and the steps of dqn, ppo)",
+                              positive_int)
+    test_transitions: int = option(2_000, "test transitions recorded for the world-model figures", positive_int)
+    train_steps: int = option(2_000, "GNN training steps", positive_int)
+    episodes: int = option(50, f"evaluation episodes per method, seeds {EVAL_SEED}..", positive_int)
+    horizon: int = option(5, "MPC planning horizon (steps)", positive_int)
+    population: int = option(64, "CEM candidates per iteration", positive_int)
+    iterations: int = option(3, "CEM iterations per decision", positive_int)
+    crash_cost: float = option(10.0, "planner cost of a crash (the episode it ends)", nonnegative_float)
+    methods: str = option(",".join(METHODS), "comma-separated methods (dqn-N, ppo-N: SB3 trained for N steps)",
+                          method_names)
+    pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
+                                "intersection only) for random, idle, gnn-mpc", nonnegative_int)
+    seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)
+
+    def method_list(self) -> list[str]:
+        """The methods, ``dqn`` and ``ppo`` named by their step budget (``dqn-6000``)."""
+        out = []
+        for m in self.methods.split(","):
+            b = baselines.parse(m, self.transitions)
+            out.append(f"{b[0]}-{b[1]}" if b else m)
+        return list(dict.fromkeys(out))
 
 
 def _stage(path: Path, key: dict, make, load, save):
@@ -59,8 +105,41 @@ def _stage(path: Path, key: dict, make, load, save):
     return obj
 
 
+def _driver(method: str, s, world, cem: CEMConfig, crash_cost: float):
+    if method == "gnn-mpc":
+        return MPCDriver(world, s.name, cem, crash_cost=crash_cost)
+    return {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
+
+
+def _episodes(path: Path, key: dict, cls, timings: dict, make) -> list:
+    """The episodes in ``path`` if its sidecar key matches, else ``make()``'s, saved with the key."""
+    key_path = path.with_name(path.name + ".key.json")
+    if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
+        return [cls(**e) for e in json.loads(path.read_text())]
+    start = time.perf_counter()
+    episodes = make()
+    timings[path.stem] = round(time.perf_counter() - start, 1)
+    write_json(path, [asdict(e) for e in episodes])
+    write_json(key_path, key)
+    return episodes
+
+
+def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
+    """An SB3 baseline trained (or reloaded) and the path of its weights."""
+    weights = out / f"{algo}-{steps}.safetensors"
+    key = {"algo": algo, "steps": steps, "seed": seed, "hyperparameters": baselines.hyperparameters(algo, steps)}
+    model = _stage(weights, key, lambda: baselines.train(algo, name, steps, seed=seed),
+                   lambda p: baselines.load(algo, name, steps, p, seed=seed), baselines.save)
+    return model, weights
+
+
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
     s, cfg = scene(settings.scene), settings
+    if cfg.pair_episodes and s.name != multi.SCENE:
+        raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
+    require("driving")  # before minutes of recording and training, not at the first row that needs it
+    if any(baselines.parse(m, 1) for m in cfg.method_list()):
+        require("ppo")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     src = Path(data_dir) if data_dir else out
@@ -94,32 +173,45 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     world = DrivingWorldModel(model)
     cem = CEMConfig(horizon=cfg.horizon, population=cfg.population, elites=8, iterations=cfg.iterations)
     rows, gif = [], None
-    for method in cfg.methods:
-        policy = {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle),
-                  "gnn-mpc": lambda: MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)}[method]()
+    for method in cfg.method_list():
         key: dict = {"episodes": cfg.episodes}
-        if method == "gnn-mpc":
-            key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
-        path = out / f"episodes-{method}.json"
-        key_path = path.with_name(path.name + ".key.json")
-        episodes = None
-        if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
-            episodes = [Episode(**e) for e in json.loads(path.read_text())]
-        if episodes is None:
-            start = time.perf_counter()
-            episodes = [run_episode(s.name, policy, EVAL_SEED + i) for i in range(cfg.episodes)]
-            timings[f"episodes_{method}"] = round(time.perf_counter() - start, 1)
-            write_json(path, [asdict(e) for e in episodes])
-            write_json(key_path, key)
+        env = None
+        baseline = baselines.parse(method, cfg.transitions)
+        if baseline:
+            sb3, weights = timed(f"train_{method}", lambda b=baseline: _baseline(out, s.name, *b, cfg.seed))
+            policy, env = baselines.SB3Driver(sb3), baselines.make_env(s.name)
+            key.update(weights=sha256_file(weights))
+        else:
+            policy = _driver(method, s, world, cem, cfg.crash_cost)
+            if method == "gnn-mpc":
+                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+        episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
+            run_episode(s.name, p, EVAL_SEED + i, env=e) for i in range(cfg.episodes)])
+        if env is not None:
+            env.close()
         row = summarize(method, episodes)
         rows.append(row)
         log(f"{method}: return {row['return']:.2f} +- {row['return_ci']:.2f}, crashes {row['crash_rate']:.2f}, "
             f"arrivals {row['arrival_rate']:.2f}, latency {row['latency_median_ms']:.1f} ms")
-    if "gnn-mpc" in cfg.methods:
+    pair_rows = []
+    if cfg.pair_episodes and s.name == multi.SCENE:
+        for method in [m for m in cfg.method_list() if m in PAIR_METHODS]:
+            key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
+            if method == "gnn-mpc":
+                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+            episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode, timings, lambda m=method: [
+                multi.run_episode([_driver(m, s, world, cem, cfg.crash_cost) for _ in range(2)], EVAL_SEED + i)
+                for i in range(cfg.pair_episodes)])
+            row = multi.summarize(method, episodes)
+            pair_rows.append(row)
+            log(f"pair {method}: crash (either car) {row['pair_crash_rate']:.2f}, both arrived "
+                f"{row['both_arrived_rate']:.2f}, car arrivals {row['car_arrival_rate']:.2f}")
+    if "gnn-mpc" in cfg.method_list():
         policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
         gif = run_episode(s.name, policy, EVAL_SEED, record=True)
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
-    result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "timings_s": timings,
+    result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "pair_rows": pair_rows,
+              "timings_s": timings,
               "seconds": round(time.perf_counter() - t0, 1), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
     write_json(out / "rows.json", result)
     if rows:
@@ -167,6 +259,8 @@ def _markdown(result: dict, gif: bool) -> str:
     lines += ["", f"Collision AUC (1 step, from recorded states): {m['collision_auc']:.3f} "
               f"({m['collision_positives']} crashes in {m['collision_samples']} steps).", "",
               "## Policies", "",
+              "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters and normalized "
+              "observation) trained for N environment steps; the same seeded episodes as every row.", "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
@@ -174,6 +268,24 @@ def _markdown(result: dict, gif: bool) -> str:
         lines.append(f"| {r['method']} | {r['return']:.2f} +- {r['return_ci']:.2f} | {r['crash_rate']:.2f} "
                      f"[{lo:.2f}, {hi:.2f}] | {r['arrival_rate']:.2f} | {r['steps']:.1f} | "
                      f"{r['latency_median_ms']:.1f} / {r['latency_p95_ms']:.1f} |")
+    if result["pair_rows"]:
+        lines += ["", f"## Two controlled vehicles ({multi.ENV_ID})", "",
+                  f"{cfg['pair_episodes']} seeded episodes (seeds {EVAL_SEED}..); each car plans with the same GNN "
+                  "on its own ego-centric graph. The episode ends when either car crashes. Rates with Wilson 95% "
+                  "intervals; per car: over the 2 x episodes car-episodes.", "",
+                  "| method | return (95% CI) | crash, either car | both arrived | crash rate per car | "
+                  "arrival rate per car | steps | decision ms per car (median / p95) |",
+                  "|---|---|---|---|---|---|---|---|"]
+
+        def rate(r, name):
+            lo, hi = r[name.replace("_rate", "_ci")]
+            return f"{r[name]:.2f} [{lo:.2f}, {hi:.2f}]"
+
+        for r in result["pair_rows"]:
+            lines.append(f"| {r['method']} | {r['return']:.2f} +- {r['return_ci']:.2f} | {rate(r, 'pair_crash_rate')} | "
+                         f"{rate(r, 'both_arrived_rate')} | {rate(r, 'car_crash_rate')} | "
+                         f"{rate(r, 'car_arrival_rate')} | {r['steps']:.1f} | {r['latency_median_ms']:.1f} / "
+                         f"{r['latency_p95_ms']:.1f} |")
     lines += ["", "![returns](returns.png)", ""]
     if gif:
         lines += ["One GNN-MPC episode (seed 10000):", "", "![gnn-mpc](gnn-mpc.gif)", ""]
@@ -181,23 +293,21 @@ def _markdown(result: dict, gif: bool) -> str:
     return "\n".join(lines)
 
 
+def add_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
+    """The options of :class:`Settings` (all but ``skip``), with their defaults and help."""
+    add_options(parser, Settings, [f.name for f in fields(Settings) if f.name not in skip])
+
+
+def settings(args: argparse.Namespace, **overrides) -> Settings:
+    return from_args(Settings, args, **overrides)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gnn_agent.driving", description=__doc__.split("\n\n")[0])
-    d = Settings()
-    p.add_argument("--scene", choices=sorted(SCENES), default=d.scene)
-    p.add_argument("--out", required=True)
+    p = ArgumentParser(prog="python -m gnn_agent.driving", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.add_argument("--out", default=None, help=f"report folder; a rerun continues it (default: {DEFAULT_OUT})")
     p.add_argument("--data", default=None, help="folder for the recorded windows (default: --out)")
-    for name in ("transitions", "test_transitions", "train_steps", "episodes", "horizon", "population", "iterations",
-                 "seed"):
-        p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-    p.add_argument("--crash-cost", type=float, default=d.crash_cost)
-    p.add_argument("--methods", default=",".join(d.methods), help="comma-separated: random, idle, gnn-mpc")
     a = p.parse_args(argv)
-    methods = tuple(x for x in a.methods.split(",") if x)
-    bad = set(methods) - {"random", "idle", "gnn-mpc"}
-    if bad:
-        p.error(f"unknown methods {sorted(bad)}")
-    settings = Settings(a.scene, a.transitions, a.test_transitions, a.train_steps, a.episodes, a.horizon,
-                        a.population, a.iterations, a.crash_cost, methods, a.seed)
-    run(settings, a.out, data_dir=a.data)
+    cfg = settings(a)
+    run(cfg, a.out or DEFAULT_OUT.format(scene=cfg.scene), data_dir=a.data)
     return 0
