@@ -351,9 +351,11 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
     calls = []
     monkeypatch.setattr(compare, "run_compare", lambda out, **kw: calls.append((out, kw)) or tmp_path / "r.md")
     assert cli.main(["compare"]) == 0
-    assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS})]
+    assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS, "plan": None})]
+    assert cli.main(["compare", "--pixels"]) == 0
+    assert calls[-1][1]["plan"] is compare.PIXELS
     assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
-    assert "--full and --presets are options of the billiards comparison" in capsys.readouterr().err
+    assert "--full, --pixels and --presets are options of the billiards comparison" in capsys.readouterr().err
     assert cli.main(["compare", "--scene", "highway", "--pair-episodes", "3", "--out", str(tmp_path / "h")]) == 2
     assert "--pair-episodes is for --scene intersection" in capsys.readouterr().err
     assert not (tmp_path / "h").exists()
