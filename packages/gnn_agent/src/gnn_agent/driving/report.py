@@ -226,7 +226,7 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    fig, axes = plt.subplots(1, 2, figsize=(max(8, 1.3 * len(rows)), 3.8))
     names = [r["method"] for r in rows]
     x = np.arange(len(rows))
     axes[0].bar(x, [r["return"] for r in rows], yerr=[r["return_ci"] for r in rows], capsize=4, color="tab:blue")
@@ -237,7 +237,7 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     axes[1].set_title("crash rate (Wilson 95%)")
     axes[1].set_ylim(0, 1)
     for ax in axes:
-        ax.set_xticks(x, names)
+        ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
     fig.suptitle(f"{rows[0]['episodes']} seeded episodes per method", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
