@@ -145,6 +145,23 @@ def test_compare_refuses_a_directory_of_another_plan(tmp_path, monkeypatch):
         compare.run_compare(tmp_path, quick=True, presets=["avoid-discrete"], log=lambda s: None)
 
 
+def test_compare_continues_a_directory_written_before_a_plan_field_was_added(tmp_path, monkeypatch):
+    monkeypatch.setattr(compare, "QUICK", TINY)
+    older = {k: v for k, v in dataclasses.asdict(TINY).items() if k not in ("ppo_pixels", "pixel_frames", "baselines")}
+    row = dataclasses.asdict(compare.Row("avoid-discrete", "random", 0, 0.1, 0.01, 1.0, [0.1, 0.1], 2))
+    (tmp_path / "rows.json").write_text(json.dumps({"mode": {"plan": "tiny", "seed": 0, "settings": older},
+                                                    "elapsed_s": 1.0, "rows": [row]}))
+    rows, _ = compare._load_rows(tmp_path / "rows.json", json.loads(json.dumps(
+        {"plan": "tiny", "seed": 0, "settings": dataclasses.asdict(TINY)})))
+    assert [r.method for r in rows] == ["random"]  # the missing fields had their defaults: the same plan
+    other = {**older, "ppo_pixels": [5]}  # but a stored value that differs is another plan
+    (tmp_path / "rows.json").write_text(json.dumps({"mode": {"plan": "tiny", "seed": 0, "settings": other},
+                                                    "rows": []}))
+    with pytest.raises(ValueError, match="another plan or seed"):
+        compare._load_rows(tmp_path / "rows.json", json.loads(json.dumps(
+            {"plan": "tiny", "seed": 0, "settings": dataclasses.asdict(TINY)})))
+
+
 def test_plans_are_frozen_and_named():
     import pytest
 

@@ -110,6 +110,11 @@ def _load_rows(path: Path, mode: dict) -> tuple[list[Row], float]:
     if not path.is_file():
         return [], 0.0
     saved = json.loads(path.read_text())
+    settings = saved.get("mode", {}).get("settings") if isinstance(saved.get("mode"), dict) else None
+    if isinstance(settings, dict):  # a plan field added since: the directory ran with its default
+        for f in dataclasses.fields(Plan):
+            if f.name not in settings and f.default is not dataclasses.MISSING:
+                settings[f.name] = json.loads(json.dumps(f.default))
     if saved.get("mode") != mode:
         raise ValueError(f"{path.parent} holds a comparison with another plan or seed ({saved.get('mode')}); "
                          "use another --out or delete it")
