@@ -20,6 +20,7 @@ def test_compare_quick_writes_a_report_listing_every_method(tmp_path, monkeypatc
     for method, samples in (("random", "0"), ("gt-mpc", "0"), ("gnn-mpc", "500"), ("ppo", "256")):
         assert f"| avoid-discrete | {method} | {samples} |" in report, method
     assert "Sample efficiency" in report and "- avoid-discrete: " in report
+    assert "from pixels" not in report  # no pixel rows in this plan
     assert "| 95% interval |" in report and "Collision ratios against PPO" in report
     rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
     assert all(len(r["rates"]) == TINY.episodes for r in rows)  # the intervals can be recomputed from rows.json

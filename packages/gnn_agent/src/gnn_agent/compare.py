@@ -359,11 +359,11 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
     if estimated:
         lines += ["", "\\* stored without its per-episode rates (an older rows.json): the interval is the mean "
                   "+- 1.96 s.e., widened to the exact binomial interval on the count of contact steps."]
-    lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset; from pixels: PPO "
-              "on frames against MPC on the pixel world model):", ""]
+    pixels = any(r.method in ("ppo-pixels", "pixel-mpc") for r in rows)
+    lines += ["", "Sample efficiency (PPO samples needed to match GNN-MPC at its largest dataset" +
+              ("; from pixels: PPO on frames against MPC on the pixel world model" if pixels else "") + "):", ""]
     claims = []
     floor = rate_floor([r.interval for r in rows])
-    pixels = any(r.method in ("ppo-pixels", "pixel-mpc") for r in rows)
     for ax, preset in zip(axes[0], presets):
         if any(r.preset == preset and r.method in ("ppo", "gnn-mpc") for r in rows):
             lines.append(f"- {preset}: {efficiency(rows, preset)}")
