@@ -174,24 +174,30 @@ class _Comparison:
                            elites=min(8, plan.gt_population // 2), iterations=plan.gt_iterations)
             self.record(preset, "gt-mpc", 0, gt, 0.0, time.perf_counter())
 
-    def gnn_row(self, preset: str, size: int) -> None:
-        """GNN-MPC with a GNN trained on a dataset of ``size`` transitions (made and trained here)."""
+    def _dataset(self, preset: str, name: str, steps: int, images: bool) -> Path:
+        """``out/data/name`` with train (``steps`` / MAX_EPISODE_STEPS sequences of the preset's data
+        policy) and test (a fifth, at least 20) splits, made unless already there."""
         from billiards_env import datasets, get_config
         from billiards_env.policies import DEFAULT_DATA_POLICY
 
+        n_seq = max(1, steps // MAX_EPISODE_STEPS)
+        data = self.out / "data" / name
+        policy_name = DEFAULT_DATA_POLICY[get_config(preset).action_mode]
+        for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
+            if not (data / f"{split}.npz").is_file():
+                ds = datasets.generate(preset, policy_name, n, MAX_EPISODE_STEPS, seed=self.seed, split=split,
+                                       images=images, workers=2)
+                datasets.save(ds, data / f"{split}.npz")
+        return data
+
+    def gnn_row(self, preset: str, size: int) -> None:
+        """GNN-MPC with a GNN trained on a dataset of ``size`` transitions (made and trained here)."""
         from . import load_model
         from .policies import MPCPolicy
         from .training import TrainConfig, train
 
         t0 = time.perf_counter()
-        n_seq = max(1, size // MAX_EPISODE_STEPS)
-        data = self.out / "data" / f"{preset}-{size}"
-        policy_name = DEFAULT_DATA_POLICY[get_config(preset).action_mode]
-        for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
-            if not (data / f"{split}.npz").is_file():
-                ds = datasets.generate(preset, policy_name, n, MAX_EPISODE_STEPS, seed=self.seed, split=split,
-                                       images=False, workers=2)
-                datasets.save(ds, data / f"{split}.npz")
+        data = self._dataset(preset, f"{preset}-{size}", size, images=False)
         run = self.out / "runs" / f"{preset}-{size}"
         tc = TrainConfig(epochs=self.plan.gnn_epochs, steps_per_epoch=self.plan.gnn_epoch_steps, batch_size=256,
                          rollout=1, eval_windows=500, max_minutes=self.plan.gnn_minutes, seed=self.seed)
@@ -202,23 +208,13 @@ class _Comparison:
 
     def pixel_row(self, preset: str, frames: int) -> None:
         """MPC on a pixel world model trained on a dataset of ``frames`` frames (made and trained here)."""
-        from billiards_env import datasets, get_config
-        from billiards_env.policies import DEFAULT_DATA_POLICY
-
         from .models.pixel import load_pixel_model
         from .policies import PixelMPCPolicy
         from .training import TrainConfig
         from .training.pixel_trainer import PixelConfig, train_pixel
 
         t0 = time.perf_counter()
-        n_seq = max(1, frames // MAX_EPISODE_STEPS)
-        data = self.out / "data" / f"{preset}-pixels-{frames}"
-        policy_name = DEFAULT_DATA_POLICY[get_config(preset).action_mode]
-        for split, n in (("train", n_seq), ("test", max(20, n_seq // 5))):
-            if not (data / f"{split}.npz").is_file():
-                ds = datasets.generate(preset, policy_name, n, MAX_EPISODE_STEPS, seed=self.seed, split=split,
-                                       images=True, workers=2)
-                datasets.save(ds, data / f"{split}.npz")
+        data = self._dataset(preset, f"{preset}-pixels-{frames}", frames, images=True)
         run = self.out / "runs" / f"{preset}-pixels-{frames}"
         plan = self.plan
         result = train_pixel(data, run, PixelConfig(perception_steps=plan.pixel_perception_steps),

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..models.gnn import _mlp  # the same layer stack as the billiards GNN
 from ..planning.objective import ActionSpec
 
 #: per node: x, y, vx, vy, cos_h, sin_h (positions relative to the ego)
@@ -88,15 +89,6 @@ def frame_to_rows(frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor)
 
 def constant_velocity(frame: torch.Tensor, dt: float) -> torch.Tensor:
     return torch.cat([frame[..., :2] + dt * frame[..., 2:4], frame[..., 2:]], dim=-1)
-
-
-def _mlp(sizes: list[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
 
 
 class VehicleGNN(nn.Module):
