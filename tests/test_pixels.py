@@ -16,7 +16,9 @@ from gnn_agent.models.perception import (
     PerceptionConfig,
     SlotEncoder,
     best_permutation,
+    encode_frames,
     finite_difference_states,
+    refine_positions,
     render_discs,
     track,
 )
@@ -94,6 +96,47 @@ def test_torch_renderer_matches_env_renderer():
     img = torch.clamp(render_discs(torch.tensor(pos), colors, 1.0, 10.0, 32).sum(1), 0, 1)
     ref = draw(pos[0], 1.0, 10.0).astype(np.float64) / 255
     assert np.abs(img[0].permute(1, 2, 0).numpy() - ref).max() < 1 / 255 + 1e-6
+
+
+def _same_color_encoder():
+    """An untrained encoder whose slot colours are the hard-mode frames' (ego red, others one green)."""
+    from billiards_env import get_config
+
+    enc = SlotEncoder(PerceptionConfig(env=get_config("avoid-discrete").to_dict(), channels=4))
+    green = torch.tensor(ball_colors(3, "same")[1] / 255.0, dtype=torch.float32).clamp(1e-3, 1 - 1e-3)
+    with torch.no_grad():
+        enc.color_logits[:] = torch.logit(green)
+    return enc
+
+
+def test_refinement_moves_positions_onto_their_balls():
+    enc = _same_color_encoder()
+    true = np.array([[[2.0, 3.0], [5.5, 7.25], [7.0, 6.0]], [[8.0, 8.0], [3.0, 2.5], [4.9, 2.6]]])
+    frames = np.stack([draw(p, enc.radius, enc.box_size, colors="same") for p in true])
+    image = enc.to_float(torch.as_tensor(frames))
+    offset = np.array([[0.3, -0.2], [-0.25, 0.3], [0.2, 0.25]])  # about 1 px off, touching balls included
+    for scale, before, after in ((0.1, 0.04, 0.005), (1.0, 0.4, 0.05)):  # the CNN's typical error, and worse
+        start = torch.tensor(true + scale * offset, dtype=torch.float32)
+        refined = refine_positions(enc, image, start, 40).numpy()
+        assert np.linalg.norm(start.numpy() - true, axis=-1).max() > 0.8 * before
+        assert np.linalg.norm(refined - true, axis=-1).max() < after
+    assert np.allclose(refine_positions(enc, image, start, 0).numpy(), start.numpy())
+    # each frame's result is the same alone as in the batch (Adam is per coordinate)
+    alone = refine_positions(enc, image[1:], start[1:], 40).numpy()
+    assert np.abs(alone - refined[1:]).max() < 1e-5
+
+
+def test_encode_frames_refines_by_the_model_setting():
+    enc = _same_color_encoder()
+    frames = np.stack([draw(p, enc.radius, enc.box_size) for p in [[[2.0, 3.0], [5.5, 7.25], [7.0, 6.0]]]])
+    raw = encode_frames(enc, frames, refine=0)
+    assert enc.config.refine_steps == 40
+    np.testing.assert_array_equal(encode_frames(enc, frames), encode_frames(enc, frames, refine=40))
+    assert np.abs(encode_frames(enc, frames) - raw).max() > 1e-3
+    enc.config.refine_steps = 0
+    np.testing.assert_array_equal(encode_frames(enc, frames), raw)
+    with pytest.raises(ValueError, match="refine_steps"):
+        PerceptionConfig.from_dict({**enc.config.to_dict(), "refine_steps": -1})
 
 
 # ------------------------------------------------------------------ assignment, matching, swaps

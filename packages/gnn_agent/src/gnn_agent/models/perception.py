@@ -34,6 +34,10 @@ from billiards_env.render import COLORS
 
 #: exact assignment by enumeration is used up to this many objects (7! = 5040 permutations)
 MAX_ASSIGN = 7
+#: Adam steps of the render-and-compare refinement of the CNN's positions (0: the CNN's alone),
+#: and their step size in box units (docs/pixels.md, "Refinement")
+REFINE_STEPS = 40
+REFINE_LR = 0.02
 
 
 @dataclass
@@ -48,6 +52,9 @@ class PerceptionConfig:
     #: that the spatial softmax runs over; 0: the whole frame. A window picks one of two identical balls instead
     #: of averaging them (their midpoint) and does not break ties by a fixed rule.
     window: int = 0
+    #: Adam steps that move the CNN's positions to minimize the frame's pixel error under the
+    #: renderer, at inference (:func:`refine_positions`); training of the CNN is unaffected
+    refine_steps: int = REFINE_STEPS
 
     @property
     def env_config(self) -> BilliardsConfig:
@@ -62,9 +69,9 @@ class PerceptionConfig:
             raise ValueError(f"not a perception config: {data!r}")
         config = cls(**data)
         env = config.env_config
-        for name in ("n_slots", "channels", "image_size", "window"):
+        for name in ("n_slots", "channels", "image_size", "window", "refine_steps"):
             value = getattr(config, name)
-            low = 0 if name == "window" else 1
+            low = 0 if name in ("window", "refine_steps") else 1
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 1024:
                 raise ValueError(f"{name} must be an int in [{low}, 1024], got {value!r}")
         if config.n_slots != env.n_balls:
@@ -229,14 +236,42 @@ def finite_difference_states(positions: np.ndarray) -> np.ndarray:
     return np.concatenate([pos, vel], axis=-1)
 
 
-@torch.inference_mode()
-def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512) -> np.ndarray:
-    """Per-frame slot positions of frames (..., H, W, 3) uint8 -> (..., K, 2) float64 (untracked)."""
+def refine_positions(encoder: SlotEncoder, image: torch.Tensor, pos: torch.Tensor, steps: int,
+                     lr: float = REFINE_LR) -> torch.Tensor:
+    """Analysis by synthesis: move positions (B, K, 2) by ``steps`` Adam steps down the pixel
+    error between the frames (B, 3, H, W) in [0, 1] and the discs drawn there in the slots'
+    colours. Adam works per coordinate, so each frame's result does not depend on the others
+    in the batch."""
+    colors = encoder.colors().detach()
+    with torch.inference_mode(False), torch.enable_grad():
+        image = image.clone()
+        p = pos.clone().requires_grad_(True)
+        opt = torch.optim.Adam([p], lr=lr)
+        for _ in range(steps):
+            discs = render_discs(p, colors, encoder.radius, encoder.box_size, encoder.config.image_size)
+            loss = ((torch.clamp(discs.sum(1), 0.0, 1.0) - image) ** 2).sum()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    return p.detach()
+
+
+def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512, refine: int | None = None) -> np.ndarray:
+    """Per-frame slot positions of frames (..., H, W, 3) uint8 -> (..., K, 2) float64 (untracked):
+    the CNN's, refined by ``refine`` steps (default: the model's ``refine_steps``)."""
     frames = np.asarray(frames)
     lead = frames.shape[:-3]
     flat = frames.reshape(-1, *frames.shape[-3:])
+    steps = encoder.config.refine_steps if refine is None else refine
     encoder.eval()
-    out = [encoder(torch.as_tensor(flat[i : i + batch]))[0].double().cpu().numpy() for i in range(0, len(flat), batch)]
+    out = []
+    for i in range(0, len(flat), batch):
+        with torch.inference_mode():
+            image = encoder.to_float(torch.as_tensor(flat[i : i + batch])).to(encoder.grid)
+            pos = encoder(image)[0]
+        if steps:
+            pos = refine_positions(encoder, image, pos, steps)
+        out.append(pos.double().cpu().numpy())
     pos = np.concatenate(out) if out else np.zeros((0, encoder.config.n_slots, 2))
     return pos.reshape(*lead, encoder.config.n_slots, 2)
 

@@ -38,7 +38,7 @@ from safetensors.torch import save as save_bytes
 
 from billiards_env import BilliardsConfig, datasets
 
-from ..models.perception import PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
+from ..models.perception import REFINE_STEPS, PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
 from ..models.pixel import PIXEL_FORMAT
 from ..options import nonnegative_float, nonnegative_int, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
@@ -63,6 +63,8 @@ class PixelConfig:
                          "(0: the whole frame)", nonnegative_int)
     window_from: float = option(0.5, "fraction of the image-model steps after which the window is used",
                                 nonnegative_float)
+    refine_steps: int = option(REFINE_STEPS, "Adam steps refining each inferred position against its frame "
+                               "through the renderer, at inference (0: the CNN's positions)", nonnegative_int)
     eval_every: int = option(300, "image-model steps between evaluations", positive_int)
     eval_sequences: int = option(10, "test sequences of each perception evaluation", positive_int)
 
@@ -181,7 +183,7 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
     n_seq, length = train.images.shape[:2]
     encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
                                            channels=cfg.channels, image_size=train.images.shape[2],
-                                           window=cfg.window))
+                                           window=cfg.window, refine_steps=cfg.refine_steps))
     optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
     gen = torch.Generator()
     rows: list[dict[str, Any]] = []
