@@ -3,8 +3,9 @@
     python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--windows 200]
 
 Perception (the image model alone, tracked): aligned position error after the
-per-sequence matching on the first frames, identity-swap rate, finite-difference
-velocity error. Prediction: 1/5/10-step position RMSE of pixel-model rollouts from
+per-sequence matching on the first frames, identity-swap rate, velocity error, each
+beside the CNN's positions without refinement (and the velocity beside the plain finite
+difference). Prediction: 1/5/10-step position RMSE of pixel-model rollouts from
 inferred states against the true states, beside the state GNN (the shipped model of
 the action mode, or --state-model) rolled out from the true states of the same
 windows, and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
@@ -22,9 +23,15 @@ import torch
 
 from billiards_env import datasets
 from gnn_agent import load_model, load_pretrained
+from gnn_agent.models.perception import encode_frames, estimate_states, track
 from gnn_agent.models.pixel import load_pixel_model
 from gnn_agent.training.metrics import constant_velocity
 from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
+
+
+def _finite_difference(pos: np.ndarray) -> np.ndarray:
+    vel = np.diff(pos, axis=1)
+    return np.concatenate([pos, np.concatenate([vel[:, :1], vel], axis=1)], axis=-1)
 
 
 def main() -> None:
@@ -42,19 +49,29 @@ def main() -> None:
     model = load_pixel_model(args.model)
     k = min(args.sequences, ds.n_sequences)
     t0 = time.perf_counter()
-    inferred = model.infer(ds.images[:k])
+    inferred = model.infer(ds.images[:k], ds.actions[:k])
     seconds = time.perf_counter() - t0
     true = ds.states[:k]
     m = perception_metrics(inferred, true)
+    cnn = perception_metrics(estimate_states(track(encode_frames(model.encoder, ds.images[:k], refine=0)),
+                                             ds.actions[:k], ds.config), true)
+    fd = perception_metrics(_finite_difference(inferred[..., :2]), true)
     colors = ds.metadata.get("ball_colors", "distinct")
-    print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s")
-    print("| figure | value | target |\n|---|---|---|")
-    print(f"| aligned position error (box units) | {m['pos_err']:.4f} (RMSE {m['pos_rmse']:.4f}) | <= 0.05 |")
-    print(f"| identity-swap rate (sequences) | {m['swap_rate']:.3f} | <= 0.01 |")
-    print(f"| finite-difference velocity error vs true velocity | {m['vel_err']:.4f} | <= 0.05 |")
-    print(f"| ... vs the true positions' finite difference | {m['vel_err_fd']:.4f} | |")
-    floor = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
-    print(f"| floor: true positions' finite difference vs true velocity | {floor:.4f} | |")
+    print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s "
+          f"({model.encoder.config.refine_steps} refinement steps)")
+    print("| figure | value | without refinement (the CNN's positions) | target |\n|---|---|---|---|")
+    print(f"| aligned position error (box units) | {m['pos_err']:.4f} (RMSE {m['pos_rmse']:.4f}) | "
+          f"{cnn['pos_err']:.4f} (RMSE {cnn['pos_rmse']:.4f}) | <= 0.05 |")
+    print(f"| identity-swap rate (sequences) | {m['swap_rate']:.3f} | {cnn['swap_rate']:.3f} | <= 0.01 |")
+    print(f"| velocity error vs true velocity | {m['vel_err']:.4f} | {cnn['vel_err']:.4f} | <= 0.05 |")
+    print(f"| ... plain finite difference of the positions | {fd['vel_err']:.4f} | | |")
+    print(f"| ... vs the true positions' finite difference | {m['vel_err_fd']:.4f} | {cnn['vel_err_fd']:.4f} | |")
+    pos_true = true[..., :2]
+    floor = np.linalg.norm(np.diff(pos_true, axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
+    best = np.linalg.norm(estimate_states(pos_true, ds.actions[:k], ds.config)[:, 1:, :, 2:] - true[:, 1:, :, 2:],
+                          axis=-1).mean()
+    print(f"| from the true positions: finite difference / the estimator, vs true velocity | "
+          f"{floor:.4f} / {best:.4f} | | |")
 
     # prediction: windows starting at frame t >= 1 (a finite-difference velocity exists)
     h = 10

@@ -17,10 +17,11 @@ from gnn_agent.models.perception import (
     SlotEncoder,
     best_permutation,
     encode_frames,
-    finite_difference_states,
+    estimate_states,
     refine_positions,
     render_discs,
     track,
+    velocity_step,
 )
 from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
 
@@ -152,6 +153,11 @@ def test_best_permutation_is_exact():
     assert best_permutation(cost).tolist() == [1, 0, 2]
 
 
+def finite_difference_states(pos):
+    vel = np.diff(pos, axis=1)
+    return np.concatenate([pos, np.concatenate([vel[:, :1], vel], axis=1)], axis=-1)
+
+
 def _sequences(n_seq=6, t=30, n=3, seed=0):
     rng = np.random.default_rng(seed)
     pos = np.cumsum(rng.normal(0, 0.1, (n_seq, t, n, 2)), axis=1) + rng.uniform(2, 8, (n_seq, 1, n, 2))
@@ -190,6 +196,40 @@ def test_track_undoes_per_frame_shuffles():
     m = perception_metrics(finite_difference_states(tracked), true)
     assert m["swap_rate"] == 0.0 and m["pos_err"] < 1e-12
     assert perception_metrics(finite_difference_states(shuffled), true)["swap_rate"] > 0.5
+
+
+# ------------------------------------------------------------------ velocities
+def test_velocity_step_unfolds_wall_bounces():
+    from billiards_env import DISCRETE_DIRECTIONS, get_config
+
+    cfg = get_config("avoid-discrete")  # radius 1, box 10: centres bounce at 1 and 9
+    # ball 1 flies left at 0.8 from x = 1.5: to 0.7, reflected to 1.3, now moving right at 0.8;
+    # ball 2 flies up at 0.5 in open space; the ego commanded right at action_force bounces off x = 9
+    prev = np.array([[[8.8, 5.0], [1.5, 4.0], [5.0, 5.0]]])
+    f = cfg.action_force
+    pos = np.array([[[9.0 - (8.8 + f - 9.0), 5.0], [1.3, 4.0], [5.0, 5.5]]])
+    prev_vel = np.array([[[0.0, 0.0], [-0.8, 0.0], [0.0, 0.5]]])
+    right = int(np.flatnonzero((DISCRETE_DIRECTIONS == [1, 0]).all(1))[0])
+    action = np.eye(9)[[right]]
+    vel = velocity_step(prev, pos, prev_vel, action, cfg)
+    np.testing.assert_allclose(vel, [[[-f, 0.0], [0.8, 0.0], [0.0, 0.5]]], atol=1e-9)
+    # the finite difference gets both bounces wrong; without the action the ego's bounce is missed too
+    diff = pos - prev
+    assert abs(diff[0, 1, 0] - 0.8) > 0.9 and abs(diff[0, 0, 0] + f) > 0.3
+    assert velocity_step(prev, pos, prev_vel, None, cfg)[0, 0, 0] == pytest.approx(diff[0, 0, 0])
+
+
+def test_estimated_velocities_beat_finite_differences_on_env_data():
+    """From the env's own positions the estimator's velocities are far nearer the env's than the
+    finite difference's (docs/pixels.md: 0.020 against 0.073 on the test split)."""
+    for name in ("avoid-discrete", "avoid-continuous"):
+        ds = datasets.generate(name, "random", 6, 100, seed=5, split="test")
+        true = ds.states
+        est = estimate_states(true[..., :2], ds.actions, ds.config)
+        err = np.linalg.norm(est[:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
+        fd = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
+        np.testing.assert_allclose(est[..., :2], true[..., :2])
+        assert err < (0.5 if name == "avoid-discrete" else 0.95) * fd, (name, err, fd)
 
 
 # ------------------------------------------------------------------ training reads no states
@@ -355,8 +395,8 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
     assert "pixel.json" in files and not any(f.endswith(".optim.safetensors") for f in files)
     run, shipped = load_pixel_model(tmp_path / "run"), load_pixel_model(tmp_path / "ship" / "tiny")
     frames = load_frames(data / "test.npz")
-    states = run.infer(frames.images[:1])[0]
-    np.testing.assert_array_equal(shipped.infer(frames.images[:1])[0], states)
+    states = run.infer(frames.images[:1], frames.actions[:1])[0]
+    np.testing.assert_array_equal(shipped.infer(frames.images[:1], frames.actions[:1])[0], states)
     a = run.rollout(states[2:3], frames.actions[:1, 3:8])
     b = shipped.rollout(states[2:3], frames.actions[:1, 3:8])
     np.testing.assert_array_equal(a[0], b[0])
@@ -374,5 +414,5 @@ def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(name):
     model = load_pixel_model(name)
     assert model.config == get_config(name) and model.ball_colors == "distinct"
     ds = datasets.generate(name, "random", 4, MAX_EPISODE_STEPS, seed=123, split="test")
-    m = perception_metrics(model.infer(ds.images), ds.states)
+    m = perception_metrics(model.infer(ds.images, ds.actions), ds.states)
     assert m["pos_err"] < 0.05 and m["swap_rate"] == 0.0  # what docs/pixels.md reports for them, with margin

@@ -60,9 +60,10 @@ class PixelMPCPolicy(MPCPolicy):
     """:class:`MPCPolicy` acting from pixels with a :class:`~gnn_agent.models.pixel.PixelWorldModel`.
 
     ``obs`` is a frame (H, W, 3) or a batch (K, H, W, 3) of K environments. The policy keeps
-    the history it needs (the last two tracked slot positions of each environment,
-    :class:`~gnn_agent.models.pixel.FrameTracker`), infers the latent states from it and plans
-    on them; :meth:`reset` (at each episode start) clears it."""
+    the history it needs (the last two tracked slot positions and velocities of each
+    environment, :class:`~gnn_agent.models.pixel.FrameTracker`, and the actions it chose last,
+    which it takes to be the ones the envs executed), infers the latent states from it and
+    plans on them; :meth:`reset` (at each episode start) clears it."""
 
     #: what the evaluation feeds this policy (:func:`gnn_agent.evaluation.run_episodes`)
     observation_type = "pixels"
@@ -73,10 +74,12 @@ class PixelMPCPolicy(MPCPolicy):
         super().__init__(model, planner, seed, **kwargs)
         self.tracker = FrameTracker(model)
         self.last_states: np.ndarray | None = None
+        self.last_actions: np.ndarray | None = None  # (K, A) in the model's format: what led to the next frame
 
     def reset(self) -> None:
         super().reset()
         self.tracker.reset()
+        self.last_actions = None
 
     def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         obs = np.asarray(obs)
@@ -84,8 +87,12 @@ class PixelMPCPolicy(MPCPolicy):
         frames = obs[None] if single else obs
         if frames.ndim != 4 or frames.shape[-1] != 3:
             raise ValueError(f"PixelMPCPolicy needs frames (H, W, 3) or (K, H, W, 3), got shape {obs.shape}")
-        self.last_states = self.tracker.update(frames)
+        if self.last_actions is not None and len(self.last_actions) != len(frames):
+            self.last_actions = None  # a new batch of environments
+        self.last_states = self.tracker.update(frames, self.last_actions)
         actions, _ = super().predict(self.last_states, deterministic=deterministic)
+        acts = np.atleast_1d(np.asarray(actions))
+        self.last_actions = np.eye(self.model.action_dim)[acts] if self.discrete else acts.reshape(len(frames), -1)
         return (actions[0] if single else actions), None
 
 

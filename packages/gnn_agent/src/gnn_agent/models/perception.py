@@ -29,8 +29,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from billiards_env import BilliardsConfig
+from billiards_env import DISCRETE_DIRECTIONS, BilliardsConfig
 from billiards_env.render import COLORS
+
+from .gnn import free_flight
 
 #: exact assignment by enumeration is used up to this many objects (7! = 5040 permutations)
 MAX_ASSIGN = 7
@@ -227,12 +229,43 @@ def track(positions: np.ndarray) -> np.ndarray:
     return pos
 
 
-def finite_difference_states(positions: np.ndarray) -> np.ndarray:
-    """Tracked positions (N, T, K, 2) -> states (N, T, K, 4) with velocity p_t - p_{t-1}
-    (frame 0: the velocity of frame 1)."""
+def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None, action: np.ndarray | None,
+                  config: BilliardsConfig) -> np.ndarray:
+    """The velocities (B, K, 2) at the frame with positions ``pos`` (B, K, 2), the frame before at
+    ``prev``: per ball and axis, whichever of the finite difference ``pos - prev`` and the two
+    wall-bounce unfoldings (the velocity after bouncing off the low or the high wall within the
+    step, ``pos + prev - 2 wall``) is nearest the velocity the dynamics lead one to expect. That
+    expectation is each ball's previous velocity ``prev_vel`` (the finite difference where there
+    is none) and, for the ego (slot 0), the env's documented action rule applied to it; each is
+    flown one step from ``prev`` with wall bounces. ``action`` (B, A) led from ``prev`` to ``pos``
+    (one-hot for discrete actions; None: the ego is expected to keep its velocity)."""
+    diff = pos - prev
+    expect = np.array(diff if prev_vel is None else prev_vel, dtype=np.float64, copy=True)
+    if action is not None:
+        action = np.asarray(action, dtype=np.float64)
+        if config.action_mode == "discrete":
+            expect[:, 0] = config.action_force * (action @ DISCRETE_DIRECTIONS)
+        else:
+            u = expect[:, 0] + config.ego_accel_scale * action
+            speed = np.linalg.norm(u, axis=-1, keepdims=True)
+            expect[:, 0] = u * np.minimum(1.0, config.ego_max_speed / np.maximum(speed, 1e-12))
+    _, flown = free_flight(torch.from_numpy(prev), torch.from_numpy(expect), 1.0, config.radius, config.size)
+    low = pos + prev - 2 * config.radius  # after a bounce off the low wall: moving up
+    high = pos + prev - 2 * (config.size - config.radius)  # off the high wall: moving down
+    cands = np.stack([diff, np.where(low > 0, low, np.inf), np.where(high < 0, high, np.inf)])
+    pick = np.argmin(np.abs(cands - flown.numpy()[None]), axis=0)
+    return np.take_along_axis(cands, pick[None], axis=0)[0]
+
+
+def estimate_states(positions: np.ndarray, actions: np.ndarray, config: BilliardsConfig) -> np.ndarray:
+    """Tracked positions (N, T, K, 2) and the actions (N, T, A) (``actions[:, t]`` led to frame t)
+    -> states (N, T, K, 4) with :func:`velocity_step`'s velocities, frame by frame (frame 0: frame 1's)."""
     pos = np.asarray(positions, dtype=np.float64)
-    vel = np.diff(pos, axis=1)
-    vel = np.concatenate([vel[:, :1], vel], axis=1) if pos.shape[1] > 1 else np.zeros_like(pos)
+    vel = np.zeros_like(pos)
+    for t in range(1, pos.shape[1]):
+        vel[:, t] = velocity_step(pos[:, t - 1], pos[:, t], vel[:, t - 1] if t > 1 else None, actions[:, t], config)
+    if pos.shape[1] > 1:
+        vel[:, 0] = vel[:, 1]
     return np.concatenate([pos, vel], axis=-1)
 
 
@@ -276,6 +309,7 @@ def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512, re
     return pos.reshape(*lead, encoder.config.n_slots, 2)
 
 
-def infer_states(encoder: SlotEncoder, frames: np.ndarray) -> np.ndarray:
-    """Sequences of frames (N, T, H, W, 3) -> tracked latent states (N, T, K, 4) in box units."""
-    return finite_difference_states(track(encode_frames(encoder, frames)))
+def infer_states(encoder: SlotEncoder, frames: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Sequences of frames (N, T, H, W, 3) and their actions (N, T, A) -> tracked latent states
+    (N, T, K, 4) in box units (:func:`estimate_states`)."""
+    return estimate_states(track(encode_frames(encoder, frames)), actions, encoder.config.env_config)

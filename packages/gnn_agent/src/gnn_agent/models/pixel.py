@@ -2,7 +2,7 @@
 
 :class:`PixelWorldModel` is a :class:`~gnn_agent.models.WorldModel`: its states
 are the latent states the image model infers from frames (positions in box
-units, finite-difference velocities, ego first), so planners use it as they use
+units, velocities from the tracked positions and the actions, ego first), so planners use it as they use
 the state GNN. Beside ``rollout`` it has :meth:`infer` (frame histories ->
 states) and :meth:`render` (states -> frames: the decoder).
 """
@@ -18,7 +18,7 @@ import torch
 
 from ..storage import write_json
 from .gnn import GNNWorldModel
-from .perception import SlotEncoder, best_permutation, encode_frames, finite_difference_states, render_discs, track
+from .perception import SlotEncoder, best_permutation, encode_frames, estimate_states, render_discs, track, velocity_step
 
 
 class PixelWorldModel:
@@ -44,9 +44,10 @@ class PixelWorldModel:
     def predict(self, state: np.ndarray, action: np.ndarray) -> tuple[np.ndarray, float]:
         return self.dynamics.predict(state, action)
 
-    def infer(self, frames: np.ndarray) -> np.ndarray:
-        """Frame histories (B, T, H, W, 3) uint8 -> latent states (B, T, n, 4), tracked."""
-        return finite_difference_states(track(encode_frames(self.encoder, frames)))
+    def infer(self, frames: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Frame histories (B, T, H, W, 3) uint8 and their actions (B, T, A) (``actions[:, t]`` led
+        to frame t) -> latent states (B, T, n, 4), tracked (:func:`~.perception.estimate_states`)."""
+        return estimate_states(track(encode_frames(self.encoder, frames)), actions, self.config)
 
     def encode(self, frames: np.ndarray) -> np.ndarray:
         """Single frames (..., H, W, 3) -> untracked slot positions (..., n, 2)."""
@@ -66,22 +67,25 @@ class PixelWorldModel:
 
 class FrameTracker:
     """Per-environment frame history for acting from pixels: the last two tracked slot
-    positions of each of K environments, from which each new frame's slots are put in
-    order (matched to the constant-velocity prediction) and given finite-difference
-    velocities. With no history (the first frame of an episode) velocities are 0."""
+    positions and the last velocities of each of K environments. Each new frame's slots are put
+    in order (matched to the constant-velocity prediction) and given velocities by
+    :func:`~.perception.velocity_step` from the previous frame and the actions that led to the
+    new one. With no history (the first frame of an episode) velocities are 0."""
 
     def __init__(self, model: PixelWorldModel) -> None:
         self.model = model
         self.history: list[np.ndarray] = []  # at most two (K, n, 2) arrays, oldest first
+        self.velocity: np.ndarray | None = None  # (K, n, 2) at the last frame, None before the second
 
     def reset(self) -> None:
-        self.history = []
+        self.history, self.velocity = [], None
 
-    def update(self, frames: np.ndarray) -> np.ndarray:
-        """frames (K, H, W, 3) -> states (K, n, 4), and remember them."""
+    def update(self, frames: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
+        """frames (K, H, W, 3), the actions (K, A) in the model's format that led to them (None:
+        unknown, or the episode's first frame) -> states (K, n, 4), and remember them."""
         pos = self.model.encode(frames)  # (K, n, 2)
         if self.history and self.history[-1].shape != pos.shape:
-            self.history = []  # a new batch of environments
+            self.reset()  # a new batch of environments
         if self.history:
             prev = self.history[-1]
             pred = prev if len(self.history) == 1 else 2 * prev - self.history[-2]
@@ -90,7 +94,8 @@ class FrameTracker:
                 cost = ((pred[:, 1:, None] - pos[:, None, 1:]) ** 2).sum(-1)  # (K, n-1, n-1)
                 perm = best_permutation(cost) + 1
                 pos = np.concatenate([pos[:, :1], np.take_along_axis(pos, perm[..., None], axis=1)], axis=1)
-            vel = pos - prev
+            vel = velocity_step(prev, pos, self.velocity, actions, self.model.config)
+            self.velocity = vel
         else:
             vel = np.zeros_like(pos)
         self.history = [*self.history[-1:], pos]

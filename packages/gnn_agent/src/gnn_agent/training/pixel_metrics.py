@@ -7,8 +7,8 @@ and that matching is kept for the whole sequence (STOVE's protocol):
 - aligned position error: the mean distance (box units) of each ball to its slot;
 - identity-swap rate: the fraction of sequences in which some frame's own best
   assignment differs from the sequence's fixed one;
-- velocity error: the mean distance of the slots' finite-difference velocity to
-  the balls' true velocity (and to the true positions' finite difference, which
+- velocity error: the mean distance of the slots' velocity to the balls' true
+  velocity (and to the true positions' finite difference, which
   is what a perfect perception would reach).
 """
 
@@ -41,7 +41,7 @@ def swapped_sequences(pred: np.ndarray, true: np.ndarray, perm: np.ndarray) -> n
 
 
 def perception_metrics(pred: np.ndarray, true: np.ndarray, frames: int = MATCH_FRAMES) -> dict[str, float]:
-    """pred: inferred states (N, T, K, 4) (tracked, finite-difference velocities); true: states
+    """pred: inferred states (N, T, K, 4) (tracked, with velocities); true: states
     (N, T, n, 4). -> pos_err, pos_rmse, swap_rate, vel_err, vel_err_fd (see the module docstring)."""
     pred, true = np.asarray(pred, dtype=np.float64), np.asarray(true, dtype=np.float64)
     if pred.shape[:2] != true.shape[:2] or pred.shape[2] != true.shape[2]:

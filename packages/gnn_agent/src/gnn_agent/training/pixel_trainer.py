@@ -6,7 +6,7 @@ Two stages, each resumable:
    frames, by reconstruction (pixel MSE plus blurred-image terms), into
    ``OUT/perception`` (``metrics.csv``, ``last.json`` + weights).
 2. The states it infers from every training sequence (tracked positions,
-   finite-difference velocities) become the windows of the state GNN's trainer
+   velocities from them and the actions) become the windows of the state GNN's trainer
    (:func:`~gnn_agent.training.trainer.train_windows`), with the recorded actions
    and the rewards as contact labels, into ``OUT/dynamics`` (the GNN's own
    ``metrics.csv``, checkpoints and ``--resume``).
@@ -101,7 +101,7 @@ def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
     """Windows of the states the image model infers from ``data``'s frames. Frame 0 has no
     finite-difference velocity, so the windows start at frame 1: seq[j] is frame j+1 and
     the action leading from it to frame j+2 is actions[:, j+2]."""
-    states = infer_states(encoder, data.images)
+    states = infer_states(encoder, data.images, data.actions)
     return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
 
 
@@ -162,7 +162,7 @@ def evaluate_perception(encoder: SlotEncoder, test: FrameData, test_states: np.n
     _, recon = encoder(torch.as_tensor(frames))
     out = {"test_recon": float(reconstruction_loss(recon, encoder.to_float(torch.as_tensor(frames))))}
     if test_states is not None:
-        out.update(perception_metrics(infer_states(encoder, test.images[:k]), test_states[:k]))
+        out.update(perception_metrics(infer_states(encoder, test.images[:k], test.actions[:k]), test_states[:k]))
     return out
 
 
@@ -264,7 +264,7 @@ def write_pixel_gif(model, data: FrameData, index: int, path: str | os.PathLike,
 
     images = data.images[index : index + 1]
     steps = min(steps, images.shape[1] - 1 - start)
-    states = model.infer(images)[0]  # (T, n, 4)
+    states = model.infer(images, data.actions[index : index + 1])[0]  # (T, n, 4)
     recon = model.render(states[start : start + steps + 1])
     pred, _ = model.rollout(states[start][None], data.actions[index : index + 1, start + 1 : start + 1 + steps])
     rollout = model.render(np.concatenate([states[start][None], pred[0]]))
