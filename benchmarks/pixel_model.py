@@ -64,8 +64,7 @@ def main() -> None:
           f"{cnn['pos_err']:.4f} (RMSE {cnn['pos_rmse']:.4f}) | <= 0.05 |")
     print(f"| identity-swap rate (sequences) | {m['swap_rate']:.3f} | {cnn['swap_rate']:.3f} | <= 0.01 |")
     print(f"| velocity error vs true velocity | {m['vel_err']:.4f} | {cnn['vel_err']:.4f} | <= 0.05 |")
-    print(f"| ... plain finite difference of the positions | {fd['vel_err']:.4f} | | |")
-    print(f"| ... vs the true positions' finite difference | {m['vel_err_fd']:.4f} | {cnn['vel_err_fd']:.4f} | |")
+    print(f"| ... the plain finite difference of the positions instead | {fd['vel_err']:.4f} | | |")
     pos_true = true[..., :2]
     floor = np.linalg.norm(np.diff(pos_true, axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
     best = np.linalg.norm(estimate_states(pos_true, ds.actions[:k], ds.config)[:, 1:, :, 2:] - true[:, 1:, :, 2:],

@@ -127,6 +127,24 @@ def test_refinement_moves_positions_onto_their_balls():
     assert np.abs(alone - refined[1:]).max() < 1e-5
 
 
+def test_refinement_is_adam_on_the_autograd_gradient():
+    """The written-out gradient and update are torch's autograd and torch.optim.Adam."""
+    enc = _same_color_encoder()
+    rng = np.random.default_rng(0)
+    true = rng.uniform(1.5, 8.5, (4, 3, 2))
+    image = enc.to_float(torch.as_tensor(np.stack([draw(p, enc.radius, enc.box_size, colors="same") for p in true])))
+    start = torch.tensor(true + rng.normal(0, 0.1, true.shape), dtype=torch.float32)
+    p = start.clone().requires_grad_(True)
+    opt = torch.optim.Adam([p], lr=0.02)
+    for _ in range(15):
+        drawn = render_discs(p, enc.colors().detach(), enc.radius, enc.box_size, 32).sum(1)
+        loss = ((torch.clamp(drawn, 0.0, 1.0) - image) ** 2).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert torch.allclose(refine_positions(enc, image, start, 15, lr=0.02), p.detach(), atol=1e-5)
+
+
 def test_encode_frames_refines_by_the_model_setting():
     enc = _same_color_encoder()
     frames = np.stack([draw(p, enc.radius, enc.box_size) for p in [[[2.0, 3.0], [5.5, 7.25], [7.0, 6.0]]]])
