@@ -422,15 +422,19 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
         make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
 
 
-@pytest.mark.parametrize("name", ["avoid-continuous", "avoid-discrete"])
-def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(name):
+@pytest.mark.parametrize("preset,colors", [("avoid-continuous", "distinct"), ("avoid-discrete", "distinct"),
+                                           ("avoid-discrete", "same")])
+def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(preset, colors):
     from billiards_env import MAX_EPISODE_STEPS, get_config
-    from gnn_agent.models.pixel import PRETRAINED_PIXEL, load_pixel_model
-    from gnn_agent.training.pixel_metrics import perception_metrics
+    from gnn_agent.models.pixel import PRETRAINED_PIXEL, load_pixel_model, shipped_pixel_name
 
-    assert name in PRETRAINED_PIXEL
+    name = shipped_pixel_name(preset, colors)
+    assert name in PRETRAINED_PIXEL and name.startswith(preset)
     model = load_pixel_model(name)
-    assert model.config == get_config(name) and model.ball_colors == "distinct"
-    ds = datasets.generate(name, "random", 4, MAX_EPISODE_STEPS, seed=123, split="test")
+    assert model.config == get_config(preset) and model.ball_colors == colors
+    ds = datasets.generate(preset, "random", 4, MAX_EPISODE_STEPS, seed=123, split="test", ball_colors=colors)
     m = perception_metrics(model.infer(ds.images, ds.actions), ds.states)
-    assert m["pos_err"] < 0.05 and m["swap_rate"] == 0.0  # what docs/pixels.md reports for them, with margin
+    assert m["pos_err"] < 0.02 and m["swap_rate"] == 0.0  # docs/pixels.md, with margin
+    assert m["vel_err"] < (0.15 if preset == "avoid-continuous" else 0.05)
+    with pytest.raises(ValueError, match="no shipped pixel model"):
+        shipped_pixel_name("avoid-continuous", "same")

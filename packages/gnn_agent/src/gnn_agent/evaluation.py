@@ -243,14 +243,10 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
     config = planner_config if planner_config is not None else PLANNERS[planner]()
     config = dataclasses.replace(config, **{"depth" if planner == "mcts" else "horizon": horizon})
     if name == "pixel-mpc":
-        from .models.pixel import PRETRAINED_PIXEL, load_pixel_model
+        from .models.pixel import load_pixel_model, shipped_pixel_name
         from .policies import PixelMPCPolicy
 
-        if not pixel_model:
-            if preset not in PRETRAINED_PIXEL:
-                raise ValueError(f"no shipped pixel model for {preset}: pass --pixel-model (a run directory of "
-                                 "`train --model pixel`)")
-            pixel_model = preset
+        pixel_model = pixel_model or shipped_pixel_name(preset, ball_colors)
         world = load_pixel_model(pixel_model)
         if world.config.action_mode != get_config(preset).action_mode:
             raise ValueError(f"pixel model {pixel_model} has {world.config.action_mode} actions, preset {preset} not")

@@ -103,8 +103,18 @@ class FrameTracker:
 
 
 PIXEL_FORMAT = "gnn-agent-pixel-model"
-#: the pixel models shipped in the wheel (``gnn_agent/pretrained/pixel/NAME/pixel.json``), one per avoidance preset
-PRETRAINED_PIXEL = ("avoid-continuous", "avoid-discrete")
+#: the pixel models shipped in the wheel (``gnn_agent/pretrained/pixel/NAME/pixel.json``): one per avoidance
+#: preset, and ``PRESET-same`` for hard mode (``ball_colors="same"``)
+PRETRAINED_PIXEL = ("avoid-continuous", "avoid-discrete", "avoid-discrete-same")
+
+
+def shipped_pixel_name(preset: str, ball_colors: str = "distinct") -> str:
+    """The shipped pixel model for a preset and colour scheme (ValueError if there is none)."""
+    name = preset if ball_colors == "distinct" else f"{preset}-{ball_colors}"
+    if name not in PRETRAINED_PIXEL:
+        raise ValueError(f"no shipped pixel model for {preset} with {ball_colors!r} ball colours (shipped: "
+                         f"{list(PRETRAINED_PIXEL)}): pass --pixel-model (a run directory of `train --model pixel`)")
+    return name
 
 
 def pretrained_pixel_path(name: str) -> Path:
