@@ -8,12 +8,14 @@ units). The slots are inferred one after another (sequential explaining-away):
 slot k sees the frame minus what slots 0..k-1 drew, so two balls that look the
 same are never both claimed by one slot. The renderer is the env's anti-aliased
 disc rasterizer written in torch (differentiable in the positions), and the
-model is trained on reconstruction alone: no state label is ever read.
+model is trained on reconstruction alone: no state label is ever read. At
+inference the CNN's positions are refined by gradient steps on the frame's pixel
+error through that renderer (:func:`refine_positions`).
 
 Identities over time come from tracking, as in STOVE: a frame's non-ego slots
 are reordered by the assignment that best matches the previous frames'
-constant-velocity prediction (:func:`track`); velocities are finite
-differences of the tracked positions. :func:`best_permutation` is the exact
+constant-velocity prediction (:func:`track`); velocities come from the
+tracked positions and the actions, wall bounces unfolded (:func:`velocity_step`). :func:`best_permutation` is the exact
 assignment (all permutations, n <= 7), so nothing needs scipy.
 """
 

@@ -99,7 +99,7 @@ def load_eval_states(path: str | os.PathLike) -> np.ndarray:
 
 def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
     """Windows of the states the image model infers from ``data``'s frames. Frame 0 has no
-    finite-difference velocity, so the windows start at frame 1: seq[j] is frame j+1 and
+    velocity of its own (it is frame 1's), so the windows start at frame 1: seq[j] is frame j+1 and
     the action leading from it to frame j+2 is actions[:, j+2]."""
     states = infer_states(encoder, data.images, data.actions)
     return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
