@@ -18,7 +18,15 @@ import torch
 
 from ..storage import write_json
 from .gnn import GNNWorldModel
-from .perception import SlotEncoder, best_permutation, encode_frames, estimate_states, render_discs, track, velocity_step
+from .perception import (
+    SlotEncoder,
+    best_permutation,
+    encode_frames,
+    estimate_states,
+    render_discs,
+    track,
+    velocity_step,
+)
 
 
 class PixelWorldModel:
