@@ -9,8 +9,17 @@ crashed during the step, ``valid`` (N, K) whether the step happened (an episode
 ends at a crash or at its time limit). A vehicle that leaves the road (the
 intersection removes those that have exited) has presence 0 from then on.
 
-Files: one compressed ``.npz`` (``allow_pickle=False``) with those four arrays and
-a JSON ``meta`` string, written atomically, as billiards-env's datasets.
+The step before (format 2): ``prev`` (N, n, 7) holds the same vehicles one step
+earlier, at t - 1, in road coordinates, for the vehicles that were in the
+observation of t - 1 too (the rows a policy saw; zeros, presence 0, for a vehicle
+that was not, and for every vehicle at an episode's first step), and ``step`` (N,)
+is t within its episode. The model reads each vehicle's change of velocity and
+heading over that step (docs/driving.md section 2).
+
+Files: one compressed ``.npz`` (``allow_pickle=False``) with those arrays and a
+JSON ``meta`` string (``meta["format"]`` = :data:`FORMAT`), written atomically, as
+billiards-env's datasets. Files of format 1 (no ``prev``) are refused with the
+command that re-records them.
 """
 
 from __future__ import annotations
@@ -25,6 +34,8 @@ import numpy as np
 from .adapter import N_FEATURES, make_env, road_rows, scene, vehicle_row
 
 HORIZON = 5
+#: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
+FORMAT = 2
 
 
 @dataclass
@@ -34,12 +45,21 @@ class Windows:
     crash: np.ndarray  # (N, K) float
     valid: np.ndarray  # (N, K) bool
     meta: dict
+    prev: np.ndarray | None = None  # (N, n, 7) absolute rows of the same vehicles at t - 1 (presence 0: unseen)
+    step: np.ndarray | None = None  # (N,) int, t within the episode
+
+    def __post_init__(self) -> None:
+        if self.prev is None:
+            self.prev = np.zeros_like(self.rows[:, 0])
+        if self.step is None:
+            self.step = np.zeros(len(self.actions), dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self.actions)
 
     def subset(self, idx) -> Windows:
-        return Windows(self.rows[idx], self.actions[idx], self.crash[idx], self.valid[idx], self.meta)
+        return Windows(self.rows[idx], self.actions[idx], self.crash[idx], self.valid[idx], self.meta,
+                       self.prev[idx], self.step[idx])
 
 
 def kinematics_rows(absolute: np.ndarray) -> np.ndarray:
@@ -68,7 +88,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     s = scene(name)
     env = make_env(s)
     rng = np.random.default_rng(seed)
-    out_rows, out_act, out_crash, out_valid = [], [], [], []
+    out_rows, out_act, out_crash, out_valid, out_prev, out_step = [], [], [], [], [], []
     done_steps, episode = 0, 0
     while done_steps < transitions:
         env.reset(seed=seed + episode)
@@ -107,12 +127,21 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
             out_act.append(a)
             out_crash.append(c)
             out_valid.append(np.arange(horizon) < n_valid)
+            prev = np.zeros((s.nodes, N_FEATURES))
+            if t > 0:  # the vehicles that the observation of t - 1 showed too, as they were then
+                seen = {id(v) for v in tracked[t - 1]}
+                for i, v in enumerate(tracked[t]):
+                    if id(v) in seen:
+                        prev[i] = snaps[t - 1][id(v)]
+            out_prev.append(prev)
+            out_step.append(t)
     env.close()
     meta = {"scene": s.name, "env_id": s.env_id, "nodes": s.nodes, "actions": s.actions, "seed": seed,
             "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": "sticky-random"
-            if policy is None else getattr(policy, "__name__", "custom")}
+            if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}
     return Windows(np.stack(out_rows).astype(np.float32), np.stack(out_act).astype(np.int64),
-                   np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta)
+                   np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta,
+                   np.stack(out_prev).astype(np.float32), np.array(out_step, dtype=np.int64))
 
 
 def save(windows: Windows, path: str | os.PathLike) -> None:
@@ -122,10 +151,19 @@ def save(windows: Windows, path: str | os.PathLike) -> None:
 
     buf = io.BytesIO()
     np.savez_compressed(buf, rows=windows.rows, actions=windows.actions, crash=windows.crash, valid=windows.valid,
-                        meta=np.array(json.dumps(windows.meta)))
+                        prev=windows.prev, step=windows.step,
+                        meta=np.array(json.dumps({**windows.meta, "format": FORMAT})))
     atomic_write(path, buf.getvalue())
 
 
 def load(path: str | os.PathLike) -> Windows:
     with np.load(path, allow_pickle=False) as f:
-        return Windows(f["rows"], f["actions"], f["crash"], f["valid"], json.loads(str(f["meta"])))
+        meta = json.loads(str(f["meta"]))
+        version = meta.get("format", 1)
+        if version != FORMAT or "prev" not in f.files:
+            raise ValueError(
+                f"{path}: a driving recording of format {version}, this version reads format {FORMAT} "
+                "(format 2 added each vehicle's previous step, which the model needs); re-record it: "
+                "delete the file and rerun `gnn-agent compare --scene ...`, or call "
+                "gnn_agent.driving.data.record")
+        return Windows(f["rows"], f["actions"], f["crash"], f["valid"], meta, f["prev"], f["step"])

@@ -154,10 +154,10 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         return value
 
     train_w = timed("record_train", lambda: _stage(
-        src / f"{s.name}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed},
+        src / f"{s.name}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT},
         lambda: data.record(s.name, cfg.transitions, seed=cfg.seed), data.load, data.save))
     test_w = timed("record_test", lambda: _stage(
-        src / f"{s.name}-test.npz", {"transitions": cfg.test_transitions, "seed": TEST_SEED},
+        src / f"{s.name}-test.npz", {"transitions": cfg.test_transitions, "seed": TEST_SEED, "format": data.FORMAT},
         lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED), data.load, data.save))
     log(f"{s.name}: {len(train_w)} train / {len(test_w)} test windows")
     tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed)
