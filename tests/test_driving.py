@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from gnn_agent.driving import data, mpc, train
-from gnn_agent.driving.adapter import graph, kinematics_config, make_env, road_rows, scene
+from gnn_agent.driving.adapter import align_previous, graph, kinematics_config, make_env, road_rows, scene
 from gnn_agent.driving.model import (
     DrivingModelConfig,
     DrivingWorldModel,
@@ -20,6 +20,7 @@ from gnn_agent.driving.model import (
     load_model,
     rows_to_frame,
     save_model,
+    with_previous,
 )
 from gnn_agent.extras import MissingExtraError
 from gnn_agent.planning import ActionSpec
@@ -410,3 +411,137 @@ def test_compare_scene_says_first_that_the_baselines_need_sb3(monkeypatch, tmp_p
     assert cli.main(["compare", "--scene", "highway", "--out", str(tmp_path / "r")]) == 2
     assert 'pip install "gnn-agent[ppo]"' in capsys.readouterr().err
     assert not any(tmp_path.rglob("*"))  # nothing recorded or trained first
+
+
+# ------------------------------------------------------------ history: the previous step
+def _accelerating_windows(n_windows=400, seed=0):
+    """Synthetic highway windows whose other vehicles each keep their own constant acceleration
+    (drawn per vehicle, as IDM's parameters are), which one frame does not show and the previous
+    step does."""
+    rng = np.random.default_rng(seed)
+    k, n = data.HORIZON, 4
+    rows = np.zeros((n_windows, k + 2, n, 7))  # step -1 .. K
+    x0 = np.concatenate([np.zeros((n_windows, 1)), rng.uniform(-60, 60, (n_windows, n - 1))], 1)
+    lane = rng.integers(0, 3, (n_windows, n)) * 4.0
+    v0 = rng.uniform(20, 30, (n_windows, n))
+    acc = np.concatenate([np.zeros((n_windows, 1)), rng.uniform(-2, 2, (n_windows, n - 1))], 1)
+    for j, t in enumerate(range(-1, k + 1)):
+        rows[:, j, :, 0] = 1
+        rows[:, j, :, 1] = x0 + v0 * t + 0.5 * acc * t**2
+        rows[:, j, :, 2] = lane
+        rows[:, j, :, 3] = v0 + acc * t
+        rows[:, j, :, 5] = 1
+    meta = {"scene": "highway", "nodes": n, "horizon": k, "format": data.FORMAT}
+    return data.Windows(rows[:, 1:].astype(np.float32), np.ones((n_windows, k), np.int64),
+                        np.zeros((n_windows, k), np.float32), np.ones((n_windows, k), bool), meta,
+                        rows[:, 0].astype(np.float32), np.ones(n_windows, np.int64))
+
+
+def test_the_history_lets_the_gnn_see_acceleration_that_one_frame_hides():
+    """Other vehicles with hidden constant accelerations: the model with history predicts them far
+    better than constant velocity and than the same model without history (which cannot)."""
+    torch.set_num_threads(1)
+    w = _accelerating_windows()
+    figures = {}
+    for history in (True, False):
+        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, history=history)
+        figures[history] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None),
+                                          w.subset(np.arange(300, 400)))
+    assert figures[True]["vehicles_1step_ratio"] < 0.3, figures[True]
+    assert figures[True]["vehicles_5step_ratio"] < 0.3, figures[True]
+    assert figures[False]["vehicles_1step_ratio"] > 0.6, figures[False]
+    # the history misaligned (each window's previous rows from another window) is no better than none
+    shuffled = w.subset(np.arange(300, 400))
+    shuffled.prev = shuffled.prev[np.roll(np.arange(100), 1)]
+    net = train.train(w.subset(np.arange(300)), train.TrainConfig(steps=300, batch=64, hidden=32), log=None)
+    assert train.evaluate(net, shuffled)["vehicles_1step_ratio"] > 0.6
+
+
+def test_the_model_reads_the_previous_rows_and_a_rollout_feeds_its_own_prediction_back():
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    cfg = DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1], absolute_scale=4.0, hidden=16)
+    model = DrivingWorldModel(VehicleGNN(cfg))
+    w = _accelerating_windows(3)
+    rows = data.kinematics_rows(w.rows[:, 0])
+    prev = data.kinematics_rows(w.prev)
+    state = with_previous(rows, prev)
+    assert state.shape == (3, 4, 14)
+    actions = np.eye(5)[[[1, 3, 0], [1, 1, 1], [4, 2, 1]]]
+    s, p = model.rollout(state, actions)
+    assert s.shape == (3, 3, 4, 14) and p.shape == (3, 3)
+    np.testing.assert_array_equal(s[:, 0, :, 7:], rows)  # step 0's previous rows: the first state
+    np.testing.assert_array_equal(s[:, 1, :, 7:], s[:, 0, :, :7])  # step k's: the prediction of k - 1
+    # the history is read: other previous rows, or none, change the prediction
+    none, _ = model.rollout(rows, actions)
+    assert np.abs(none[:, 0] - s[:, 0, :, :7]).max() > 1e-4
+    swapped = with_previous(rows, prev[:, [0, 2, 1, 3]])
+    assert np.abs(model.rollout(swapped, actions)[0][:, 0, :, :7] - s[:, 0, :, :7]).max() > 1e-4
+    np.testing.assert_allclose(model.rollout(with_previous(rows), actions)[0][..., :7], none, atol=1e-6)
+    # rolling forward two steps equals one step, then one step from that step's predicted state
+    one, _ = model.rollout(state, actions[:, :1])
+    two, p2 = model.rollout(one[:, 0], actions[:, 1:2])
+    np.testing.assert_allclose(two[:, 0], s[:, 1], atol=1e-4)
+    np.testing.assert_allclose(p2[:, 0], p[:, 1], atol=1e-5)
+    # training's unroll (recorded previous frame, window coordinates) is the planner's rollout
+    b = train.to_batch(w, 5)
+    b.actions = torch.as_tensor(actions, dtype=torch.float32)
+    with torch.no_grad():
+        frames, log_no = train.unroll(model.net, b, 3)
+    np.testing.assert_allclose(-torch.expm1(log_no).numpy(), p, atol=1e-5)
+    pos = frames[..., :2].numpy() + w.rows[:, :1, :1, 1:3]  # road coordinates
+    ego_road = s[:, :, 0, 1:3]
+    np.testing.assert_allclose(pos[:, :, 0], ego_road, atol=1e-3)
+    np.testing.assert_allclose(pos[:, :, 1:], s[:, :, 1:, 1:3] + ego_road[:, :, None], atol=1e-3)
+    # a model without history ignores the previous rows and refuses states with them
+    flat = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                           absolute_scale=4.0, hidden=16, history=False)))
+    assert not flat.history and model.history
+    with pytest.raises(ValueError, match="states"):
+        flat.rollout(state, actions)
+
+
+def test_old_recordings_and_checkpoints_are_refused_with_the_way_out(tmp_path):
+    import json
+
+    from safetensors.torch import save_file
+
+    np.savez_compressed(tmp_path / "old.npz", rows=np.zeros((1, 6, 10, 7)), actions=np.zeros((1, 5)),
+                        crash=np.zeros((1, 5)), valid=np.ones((1, 5), bool),
+                        meta=np.array(json.dumps({"scene": "highway"})))
+    with pytest.raises(ValueError, match="format 1.*re-record"):
+        data.load(tmp_path / "old.npz")
+    save_file({"w": torch.zeros(1)}, tmp_path / "old.safetensors", metadata={"format": "gnn-agent/driving-gnn/1"})
+    with pytest.raises(ValueError, match="format 1.*retrain"):
+        load_model(tmp_path / "old.safetensors")
+
+
+@needs_highway
+def test_the_recorded_previous_step_is_the_same_vehicles_a_step_earlier(tiny):
+    """prev[i] of window i (step t) is window i - 1's first state (step t - 1), vehicle by vehicle:
+    a vehicle of step t is window i - 1's vehicle whose row at t is the same row."""
+    w = tiny
+    assert w.meta["format"] == data.FORMAT
+    first = w.step == 0
+    assert first[0] and not w.prev[first].any()
+    checked = 0
+    for i in np.flatnonzero(~first):
+        assert w.step[i] == w.step[i - 1] + 1 and w.valid[i - 1, 1]
+        for j in np.flatnonzero(w.rows[i, 0, :, 0] > 0.5):
+            hit = np.flatnonzero(np.all(w.rows[i - 1, 1] == w.rows[i, 0, j], axis=-1))
+            if len(hit):
+                np.testing.assert_array_equal(w.prev[i, j], w.rows[i - 1, 0, hit[0]])
+                checked += 1
+            else:  # not among the vehicles observed at t - 1
+                assert not w.prev[i, j].any()
+    assert checked > 1000
+    # the planner's alignment of two observations (no vehicle ids) finds the same previous rows
+    agree = total = 0
+    for i in np.flatnonzero(~first):
+        now = data.kinematics_rows(w.rows[i, 0])
+        aligned = align_previous(data.kinematics_rows(w.rows[i - 1, 0]), now)
+        truth = data.kinematics_rows(w.prev[i]) if w.prev[i, 0, 0] > 0.5 else np.zeros_like(now)
+        present = now[:, 0] > 0.5
+        agree += np.all(np.abs(aligned - truth) < 1e-3, axis=-1)[present].sum()
+        total += present.sum()
+    assert agree / total > 0.98, agree / total

@@ -137,3 +137,45 @@ def graph(rows: np.ndarray) -> Graph:
 
     frame, mask, origin = rows_to_frame(torch.as_tensor(np.asarray(rows, dtype=np.float64)))
     return Graph(frame.numpy(), mask.numpy(), origin.numpy())
+
+
+def absolute_rows(rows: np.ndarray) -> np.ndarray:
+    """Kinematics rows (n, 7), others relative to the ego -> every row in road coordinates."""
+    out = np.array(rows, dtype=np.float64, copy=True)
+    present = out[1:, 0] > 0.5
+    out[1:, 1:5] += out[:1, 1:5] * present[:, None]
+    return out
+
+
+def align_previous(previous: np.ndarray, rows: np.ndarray, dt: float = 1.0, tolerance: float = 4.0) -> np.ndarray:
+    """The previous observation's rows (n, 7) reordered to the vehicles of ``rows`` (n, 7), the
+    observation one step (``dt`` s) later: row i of the result is the previous row of the vehicle
+    in row i of ``rows`` (presence 0 where none matches), as the model's history takes it
+    (driving.model.with_previous).
+
+    Kinematics rows carry no vehicle ids and are sorted by distance, so vehicles are matched by
+    position: each previous vehicle moved on at constant velocity for ``dt``, then the closest
+    pairs first, none farther than ``tolerance`` metres (IDM accelerates by at most a few m/s^2;
+    lanes are 4 m apart). The ego is row 0 in both."""
+    prev, now = absolute_rows(previous), absolute_rows(rows)
+    out = np.zeros_like(prev)
+    if prev[0, 0] < 0.5 or now[0, 0] < 0.5:
+        return out
+    out[0] = previous[0]
+    pi = np.flatnonzero(prev[1:, 0] > 0.5) + 1
+    ci = np.flatnonzero(now[1:, 0] > 0.5) + 1
+    if not len(pi) or not len(ci):
+        return out
+    guess = prev[pi, 1:3] + dt * prev[pi, 3:5]
+    dist = np.linalg.norm(now[ci, None, 1:3] - guess[None], axis=-1)  # (current, previous)
+    used_c, used_p = set(), set()
+    for flat in np.argsort(dist, axis=None):
+        c, p = np.unravel_index(flat, dist.shape)
+        if dist[c, p] > tolerance:
+            break
+        if c in used_c or p in used_p:
+            continue
+        used_c.add(c)
+        used_p.add(p)
+        out[ci[c]] = previous[pi[p]]
+    return out

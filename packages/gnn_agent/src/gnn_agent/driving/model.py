@@ -14,6 +14,16 @@ States are highway-env's Kinematics rows (:mod:`gnn_agent.driving.adapter`); the
 network works in the ego's frame of the current step: positions relative to the
 ego, absolute velocities and headings, a presence mask, and the ego's road
 position (``origin``), of which only the axes the scene names enter as features.
+
+History (``history=True``, checkpoint format 2): a Kinematics frame shows where each
+vehicle is and how fast it goes, not how its IDM controller is accelerating or
+whether it has begun a lane change. So the network also takes the same vehicles'
+rows one step earlier (:func:`with_previous`: a state of ``2 * 7`` columns, the rows
+and, aligned to them, the previous rows; presence 0 where a vehicle was not seen)
+and gives each node its change of velocity and of heading over that step and its
+last step's residual against constant velocity, in its own heading frame, with a
+flag where the previous row exists. In a rollout the previous state of step k + 1 is
+the model's own prediction of step k.
 """
 
 from __future__ import annotations
@@ -34,8 +44,17 @@ FRAME = 6
 #: edge inputs: relative position and velocity, both also in the receiver's heading frame,
 #: distance now and after a step at constant velocity
 EDGE_FEATURES = 10
+#: history node inputs: velocity change (2) and last step's position residual (2) in the vehicle's
+#: heading frame, heading change (1), a flag where the previous row exists (1)
+HISTORY_FEATURES = 6
+#: leader node inputs: a flag where a vehicle has one, the gap, its inverse, the closing speed
+LEADER_FEATURES = 4
+#: half the width of the corridor ahead in which a vehicle is a leader (m; lanes are 4 m wide)
+LEADER_HALF_WIDTH = 2.0
 FAR_LOGIT = -30.0
-FORMAT = "gnn-agent/driving-gnn/1"
+FORMAT = "gnn-agent/driving-gnn/2"
+#: columns of a state row (``[presence, x, y, vx, vy, cos_h, sin_h]``); a state with history has twice as many
+ROW = 7
 
 
 @dataclass
@@ -50,6 +69,12 @@ class DrivingModelConfig:
     vel_scale: float = 10.0
     #: std of the 1-step residuals against constant velocity, rows ego / others, columns as FRAME
     delta_std: list[list[float]] = field(default_factory=lambda: [[1.0] * FRAME, [1.0] * FRAME])
+    #: whether the network reads each vehicle's previous step (module docstring)
+    history: bool = True
+    #: scales of the history inputs: velocity change (m/s), position residual (m), heading change (rad)
+    history_scale: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.05])
+    #: whether each node also reads the vehicle ahead of it in its lane (IDM's input; :func:`leader_features`)
+    leader: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -91,6 +116,68 @@ def constant_velocity(frame: torch.Tensor, dt: float) -> torch.Tensor:
     return torch.cat([frame[..., :2] + dt * frame[..., 2:4], frame[..., 2:]], dim=-1)
 
 
+def with_previous(rows: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """A state with history: rows (..., n, 7) and the same vehicles' Kinematics rows one step
+    earlier (..., n, 7), row i of ``previous`` the vehicle of row i (presence 0 where it was not
+    seen; ``None``: no previous step, an episode's first) -> (..., n, 14)."""
+    rows = np.asarray(rows, dtype=np.float64)
+    prev = np.zeros_like(rows) if previous is None else np.asarray(previous, dtype=np.float64)
+    if prev.shape != rows.shape:
+        raise ValueError(f"previous rows {prev.shape} do not match the rows {rows.shape}")
+    return np.concatenate([rows, prev], axis=-1)
+
+
+def previous_frame(prev_rows: torch.Tensor, origin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Previous Kinematics rows (B, n, 7) -> their frame (B, n, 6) in the coordinates of the
+    current frame (positions relative to ``origin``, the current ego's road position) and their
+    presence (B, n); the ego's row counts only where its presence is 1."""
+    present = prev_rows[..., 0] > 0.5
+    frame, _, prev_origin = rows_to_frame(prev_rows)
+    shift = (prev_origin - origin)[:, None]
+    frame = torch.cat([frame[..., :2] + shift, frame[..., 2:]], dim=-1) * present[..., None]
+    return frame, present
+
+
+def history_features(frame: torch.Tensor, prev: torch.Tensor, seen: torch.Tensor, dt: float,
+                     scale) -> torch.Tensor:
+    """(B, n, HISTORY_FEATURES): each vehicle's change over its previous step (module docstring),
+    zeros where ``seen`` (B, n) is False."""
+    c, s = frame[..., 4:5], frame[..., 5:6]
+
+    def own(v):  # into the vehicle's heading frame: longitudinal, lateral
+        return torch.cat([c * v[..., :1] + s * v[..., 1:], -s * v[..., :1] + c * v[..., 1:]], dim=-1)
+
+    dv = own(frame[..., 2:4] - prev[..., 2:4]) / scale[0]
+    res = own(frame[..., :2] - prev[..., :2] - dt * prev[..., 2:4]) / scale[1]
+    turn = (prev[..., 4:5] * s - prev[..., 5:6] * c) / scale[2]  # sin of the heading change
+    out = torch.cat([dv, res, turn, torch.ones_like(turn)], dim=-1)
+    return out * seen[..., None]
+
+
+def leader_features(frame: torch.Tensor, mask: torch.Tensor, pos_scale: float, vel_scale: float) -> torch.Tensor:
+    """(B, n, LEADER_FEATURES): for each vehicle the nearest present vehicle ahead of it within
+    ``LEADER_HALF_WIDTH`` of its heading line (the car its IDM follows, where the graph has it):
+    a flag, the gap, ``pos_scale / gap`` and the closing speed along its heading."""
+    b, n, _ = frame.shape
+    rel_p = frame[:, None, :, :2] - frame[:, :, None, :2]  # [:, i, j]: j relative to i
+    rel_v = frame[:, None, :, 2:4] - frame[:, :, None, 2:4]
+    c, s = frame[:, :, None, 4], frame[:, :, None, 5]
+    lon = c * rel_p[..., 0] + s * rel_p[..., 1]
+    lat = -s * rel_p[..., 0] + c * rel_p[..., 1]
+    closing = -(c * rel_v[..., 0] + s * rel_v[..., 1])
+    ok = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=frame.device)
+    ok = ok & (lon > 0) & (lat.abs() < LEADER_HALF_WIDTH)
+    gap = torch.where(ok, lon, torch.full_like(lon, 1e6))
+    best, j = gap.min(-1)
+    has = ok.any(-1)
+    best = torch.where(has, best, torch.zeros_like(best))
+    close = torch.gather(closing, -1, j[..., None])[..., 0] * has
+    inv = torch.where(has, pos_scale / best.clamp_min(1.0), torch.zeros_like(best))
+    out = torch.stack([has.to(frame.dtype), best.clamp(max=100.0) / pos_scale, inv.clamp(max=20.0), close / vel_scale],
+                      dim=-1)
+    return out * mask[..., None]
+
+
 class VehicleGNN(nn.Module):
     """:meth:`step` is one env step of every vehicle in the frame, and the ego's collision log-odds."""
 
@@ -98,7 +185,9 @@ class VehicleGNN(nn.Module):
         super().__init__()
         self.config = config
         h = config.hidden
-        self.node_in = node_in = 4 + 2 + config.actions + len(config.absolute_axes)
+        self.node_in = node_in = (4 + 2 + config.actions + len(config.absolute_axes)
+                                  + (HISTORY_FEATURES if config.history else 0)
+                                  + (LEADER_FEATURES if config.leader else 0))
         self.w_recv = nn.Linear(node_in, h)
         self.w_send = nn.Linear(node_in, h, bias=False)
         self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)
@@ -110,7 +199,10 @@ class VehicleGNN(nn.Module):
     def node_std(self, n: int) -> torch.Tensor:
         return torch.cat([self.delta_std[:1], self.delta_std[1:].expand(n - 1, FRAME)])
 
-    def node_features(self, frame, mask, origin, action) -> torch.Tensor:
+    def node_features(self, frame, mask, origin, action, prev=None, prev_mask=None) -> torch.Tensor:
+        """``prev`` (B, n, 6) the same vehicles' previous frame in the coordinates of ``frame`` and
+        ``prev_mask`` (B, n) where it exists (both None: no previous step); used when the config
+        has ``history``."""
         cfg = self.config
         b, n, _ = frame.shape
         flags = torch.zeros(b, n, 2, dtype=frame.dtype, device=frame.device)
@@ -119,7 +211,17 @@ class VehicleGNN(nn.Module):
         act = torch.zeros(b, n, cfg.actions, dtype=frame.dtype, device=frame.device)
         act[:, 0] = action
         road = (frame[..., :2] + origin[:, None])[..., cfg.absolute_axes] / cfg.absolute_scale
-        x = torch.cat([frame[..., 2:4] / cfg.vel_scale, frame[..., 4:6], flags, act, road], dim=-1)
+        parts = [frame[..., 2:4] / cfg.vel_scale, frame[..., 4:6], flags, act, road]
+        if cfg.history:
+            if prev is None:
+                hist = torch.zeros(b, n, HISTORY_FEATURES, dtype=frame.dtype, device=frame.device)
+            else:
+                hist = history_features(frame, prev, prev_mask & mask, cfg.dt,
+                                        torch.as_tensor(cfg.history_scale, dtype=frame.dtype))
+            parts.append(hist)
+        if cfg.leader:
+            parts.append(leader_features(frame, mask, cfg.pos_scale, cfg.vel_scale))
+        x = torch.cat(parts, dim=-1)
         return x * mask[..., None]
 
     def edge_features(self, frame: torch.Tensor) -> torch.Tensor:
@@ -139,11 +241,13 @@ class VehicleGNN(nn.Module):
                           rotate(rel_v) / cfg.vel_scale, dist / cfg.pos_scale, dist1 / cfg.pos_scale], dim=-1)
 
     def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
-             action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot -> the next frame in
-        the same coordinates (not re-centred on the ego) and log(1 - p_collision) (B,)."""
+             action: torch.Tensor, prev: torch.Tensor | None = None,
+             prev_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot, optionally the previous
+        frame and its mask (:meth:`node_features`) -> the next frame in the same coordinates (not
+        re-centred on the ego) and log(1 - p_collision) (B,)."""
         b, n, _ = frame.shape
-        x = self.node_features(frame, mask, origin, action)
+        x = self.node_features(frame, mask, origin, action, prev, prev_mask)
         e = self.edge_features(frame)
         edge_mask = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=frame.device)
         pre = self.w_recv(x)[:, :, None] + self.w_send(x)[:, None, :] + self.w_edge(e)
@@ -166,6 +270,11 @@ def recentre(frame: torch.Tensor, origin: torch.Tensor, mask: torch.Tensor) -> t
     return torch.cat([pos, frame[..., 2:]], dim=-1), origin + ego[:, 0]
 
 
+def shift(frame: torch.Tensor, by: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Positions of a frame minus ``by`` (B, 2), where ``mask``."""
+    return torch.cat([(frame[..., :2] - by[:, None]) * mask[..., None], frame[..., 2:]], dim=-1)
+
+
 def collision_probability(log_no: torch.Tensor) -> torch.Tensor:
     return -torch.expm1(log_no)
 
@@ -181,7 +290,10 @@ class DrivingWorldModel:
 
         rollout(states (B, n, 7), actions (B, H, A) one-hot) -> (states (B, H, n, 7), p_collision (B, H))
 
-    The vehicles of the first state are followed for the whole horizon (none enter)."""
+    The vehicles of the first state are followed for the whole horizon (none enter). A model
+    with ``history`` also takes states with history, (B, n, 14) (:func:`with_previous`), and
+    returns them alike: predicted step k's rows and, aligned, step k - 1's (the first state's
+    rows for k = 0). A (B, n, 7) state is one with no previous step."""
 
     any_n = True
 
@@ -194,22 +306,39 @@ class DrivingWorldModel:
     def action_dim(self) -> int:
         return self.net.config.actions
 
+    @property
+    def history(self) -> bool:
+        """Whether the model reads the previous step (states of 14 columns, :func:`with_previous`)."""
+        return bool(self.net.config.history)
+
     @torch.inference_mode()
     def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         states, actions = np.asarray(states), np.asarray(actions)
-        if states.ndim != 3 or states.shape[-1] != 7 or actions.ndim != 3 or actions.shape[0] != states.shape[0] \
-                or actions.shape[2] != self.action_dim:
-            raise ValueError(f"states (B, n, 7) and actions (B, H, {self.action_dim}) expected, "
-                             f"got {states.shape} and {actions.shape}")
-        frame, mask, origin = rows_to_frame(torch.as_tensor(states, dtype=torch.float64))
+        widths = (ROW, 2 * ROW) if self.history else (ROW,)
+        if states.ndim != 3 or states.shape[-1] not in widths or actions.ndim != 3 \
+                or actions.shape[0] != states.shape[0] or actions.shape[2] != self.action_dim:
+            raise ValueError(f"states (B, n, {' or '.join(map(str, widths))}) and actions (B, H, {self.action_dim}) "
+                             f"expected, got {states.shape} and {actions.shape}")
+        rows = torch.as_tensor(states, dtype=torch.float64)
+        frame, mask, origin = rows_to_frame(rows[..., :ROW])
+        prev, prev_mask = None, None
+        if states.shape[-1] == 2 * ROW:
+            prev, prev_mask = previous_frame(rows[..., ROW:], origin)
+            prev = prev.float()
         frame, origin = frame.float(), origin.float()
         a = torch.as_tensor(actions, dtype=torch.float32)
         out, probs = [], []
+        last = rows[..., :ROW].float()
         for t in range(a.shape[1]):
-            nxt, log_no = self.net.step(frame, mask, origin, a[:, t])
-            out.append(frame_to_rows(nxt, mask, origin))
+            nxt, log_no = self.net.step(frame, mask, origin, a[:, t], prev, prev_mask)
+            now = frame_to_rows(nxt, mask, origin)
+            out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * ROW else now)
             probs.append(collision_probability(log_no))
-            frame, origin = recentre(nxt, origin, mask)
+            last = now
+            prev, prev_mask = frame, mask  # the next step's previous frame: this step's (predicted) state
+            frame, new_origin = recentre(nxt, origin, mask)
+            prev = shift(prev, new_origin - origin, mask)
+            origin = new_origin
         return torch.stack(out, 1).double().numpy(), torch.stack(probs, 1).double().numpy()
 
 
@@ -233,6 +362,10 @@ def load_model(path) -> DrivingWorldModel:
 
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata() or {}
+        if meta.get("format") == "gnn-agent/driving-gnn/1":
+            raise ValueError(f"{path}: a driving model of format 1 (no history inputs); this version reads "
+                             f"{FORMAT!r}: retrain it (`gnn-agent compare --scene ...` retrains a model whose "
+                             "settings changed; delete the file to force it)")
         if meta.get("format") != FORMAT:
             raise ValueError(f"{path}: not a driving model (format {meta.get('format')!r}, expected {FORMAT!r})")
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iteration)

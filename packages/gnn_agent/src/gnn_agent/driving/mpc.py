@@ -25,7 +25,7 @@ import numpy as np
 
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
-from .adapter import make_env, render, scene
+from .adapter import align_previous, make_env, render, scene
 
 
 def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
@@ -87,20 +87,39 @@ class ConstantDriver:
 
 
 class MPCDriver:
-    """CEM on a world model with :func:`driving_cost`; the observation is the model's state."""
+    """CEM on a world model with :func:`driving_cost`; the observation is the model's state.
+
+    For a model with ``history`` (driving.model) the driver keeps the last observation of the
+    episode and hands the planner the state with history: the observation and, aligned to its
+    vehicles (:func:`~gnn_agent.driving.adapter.align_previous`), the previous one."""
 
     def __init__(self, model, name: str, cem: CEMConfig | None = None, crash_cost: float = 10.0,
                  seed: int = 0) -> None:
         self.planner = CEMPlanner(model, cem or CEMConfig(horizon=5, population=64, elites=8, iterations=3),
                                   seed=seed, cost=driving_cost(name, crash_cost))
         self.seed = seed
+        self.history = bool(getattr(model, "history", False))
+        self.dt = float(getattr(getattr(model, "config", None), "dt", 1.0))
+        self.last: np.ndarray | None = None
+
+    def state(self, obs: np.ndarray) -> np.ndarray:
+        """The planner's state of an observation (and of the episode's previous one, remembered)."""
+        from .model import with_previous
+
+        obs = np.asarray(obs, dtype=np.float64)
+        if not self.history:
+            return obs
+        previous = None if self.last is None else align_previous(self.last, obs, self.dt)
+        self.last = obs
+        return with_previous(obs, previous)
 
     def __call__(self, obs: np.ndarray) -> int:
-        return int(np.argmax(self.planner.plan(np.asarray(obs, dtype=np.float64)[None])[0]))
+        return int(np.argmax(self.planner.plan(self.state(obs)[None])[0]))
 
     def reset(self, seed: int) -> None:
         self.planner.reset()
         self.planner.rng = np.random.default_rng(seed)
+        self.last = None
 
 
 @dataclass

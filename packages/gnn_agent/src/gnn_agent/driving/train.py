@@ -34,6 +34,7 @@ from .model import (
     constant_velocity,
     recentre,
     rows_to_frame,
+    shift,
 )
 
 #: the loss weights of the frame's features: the headings' residuals (lane changes that other
@@ -51,6 +52,12 @@ class TrainConfig:
     crash_weight: float = 1.0
     seed: int = 0
     max_seconds: float = 600.0
+    #: whether the network reads each vehicle's previous step (driving.model)
+    history: bool = True
+    #: whether each node reads the vehicle ahead in its lane (driving.model.leader_features)
+    leader: bool = False
+    #: 0: squared errors; > 0: pseudo-Huber of each vehicle's error with this threshold (in residual stds)
+    huber: float = 1.0
 
 
 @dataclass
@@ -61,6 +68,13 @@ class Batch:
     actions: torch.Tensor  # (B, K, A) one-hot
     crash: torch.Tensor  # (B, K)
     valid: torch.Tensor  # (B, K)
+    prev: torch.Tensor  # (B, n, 6) the same vehicles at t - 1, in the window's first frame
+    prev_mask: torch.Tensor  # (B, n) where the previous row exists
+
+    FIELDS = ("frame", "mask", "origin", "actions", "crash", "valid", "prev", "prev_mask")
+
+    def __getitem__(self, idx) -> Batch:
+        return Batch(*(getattr(self, f)[idx] for f in self.FIELDS))
 
 
 def to_batch(w: Windows, actions: int) -> Batch:
@@ -72,8 +86,11 @@ def to_batch(w: Windows, actions: int) -> Batch:
     pos = (absolute[..., 1:3] - origin[:, None, None]) * mask[..., None]
     frame = torch.cat([pos, absolute[..., 3:7] * mask[..., None]], dim=-1)
     onehot = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
+    prev_abs = torch.as_tensor(w.prev, dtype=torch.float64)
+    prev_mask = prev_abs[..., 0] > 0.5
+    prev = torch.cat([(prev_abs[..., 1:3] - origin[:, None]), prev_abs[..., 3:7]], dim=-1) * prev_mask[..., None]
     return Batch(frame.float(), mask, origin.float(), onehot, torch.as_tensor(w.crash, dtype=torch.float32),
-                 torch.as_tensor(w.valid))
+                 torch.as_tensor(w.valid), prev.float(), prev_mask)
 
 
 def residual_std(b: Batch, dt: float) -> list[list[float]]:
@@ -91,26 +108,33 @@ def residual_std(b: Batch, dt: float) -> list[list[float]]:
 
 def unroll(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """k open-loop steps from each window's first state -> frames (B, k, n, 6) in the first frame
-    and log(1 - p_collision) (B, k)."""
+    and log(1 - p_collision) (B, k). The previous frame of the first step is the recorded one
+    (``b.prev``), of step t + 1 the state of step t (the prediction for t >= 1), as in
+    :meth:`DrivingWorldModel.rollout`."""
     frame, mask, origin = b.frame[:, 0], b.mask[:, 0], b.origin
+    prev, prev_mask = b.prev, b.prev_mask
     offset = torch.zeros_like(origin)
     frames, logs = [], []
     for t in range(k):
-        nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t])
+        nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t], prev, prev_mask)
         frames.append(nxt + torch.cat([offset, torch.zeros_like(nxt[..., 2:])[:, 0]], dim=-1)[:, None] * mask[..., None])
         logs.append(log_no)
+        prev, prev_mask = frame, mask
         frame, new_origin = recentre(nxt, origin + offset, mask)
+        prev = shift(prev, new_origin - origin - offset, mask)
         offset = new_origin - origin
     return torch.stack(frames, 1), torch.stack(logs, 1)
 
 
-def loss_terms(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+def loss_terms(net: VehicleGNN, b: Batch, k: int, huber: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     pred, log_no = unroll(net, b, k)
     n = pred.shape[2]
     alive = torch.cumprod((b.crash[:, :k] < 0.5).float(), 1) * b.valid[:, :k]  # steps with a state to fit
     m = b.mask[:, 1:k + 1] & b.mask[:, :1] & (alive[..., None] > 0)
-    err = ((pred - b.frame[:, 1:k + 1]) / net.node_std(n)) ** 2 * FEATURE_WEIGHTS
-    state = (err.sum(-1) * m).sum() / m.sum().clamp_min(1)
+    err = (((pred - b.frame[:, 1:k + 1]) / net.node_std(n)) ** 2 * FEATURE_WEIGHTS).sum(-1)
+    if huber:  # per vehicle: squared near 0, the error's norm beyond ``huber`` std (a median, not a mean)
+        err = huber * (torch.sqrt(1 + err / huber**2) - 1)
+    state = (err * m).sum() / m.sum().clamp_min(1)
     # the collision of step t is predicted only while the ego is alive and the step happened
     seen = b.valid[:, :k] & (torch.cumsum(b.crash[:, :k], 1) - b.crash[:, :k] < 0.5)
     bce = (collision_bce(log_no, b.crash[:, :k]) * seen).sum() / seen.sum().clamp_min(1)
@@ -123,7 +147,8 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     torch.manual_seed(cfg.seed)
     full = to_batch(windows, s.actions)
     model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
-                                   absolute_scale=s.absolute_scale, hidden=cfg.hidden)
+                                   absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
+                                   leader=cfg.leader)
     model_cfg.delta_std = residual_std(full, model_cfg.dt)
     net = VehicleGNN(model_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -135,8 +160,8 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
         for group in opt.param_groups:
             group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
         idx = torch.randint(len(windows), (cfg.batch,), generator=gen)
-        b = Batch(*(getattr(full, f)[idx] for f in ("frame", "mask", "origin", "actions", "crash", "valid")))
-        state, bce = loss_terms(net, b, k)
+        b = full[idx]
+        state, bce = loss_terms(net, b, k, cfg.huber)
         loss = state + cfg.crash_weight * bce
         if not torch.isfinite(loss):
             raise FloatingPointError(f"the loss is not finite at step {step}")
