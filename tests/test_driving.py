@@ -13,6 +13,7 @@ import torch
 from gnn_agent.driving import data, mpc, train
 from gnn_agent.driving.adapter import align_previous, graph, kinematics_config, make_env, road_rows, scene
 from gnn_agent.driving.model import (
+    HISTORY_FEATURES,
     DrivingModelConfig,
     DrivingWorldModel,
     VehicleGNN,
@@ -493,6 +494,17 @@ def test_the_model_reads_the_previous_rows_and_a_rollout_feeds_its_own_predictio
     ego_road = s[:, :, 0, 1:3]
     np.testing.assert_allclose(pos[:, :, 0], ego_road, atol=1e-3)
     np.testing.assert_allclose(pos[:, :, 1:], s[:, :, 1:, 1:3] + ego_road[:, :, None], atol=1e-3)
+    # the ego's own node reads no history unless ego_history (it made the planner worse: docs/driving.md)
+    frame, mask, origin = rows_to_frame(torch.as_tensor(rows, dtype=torch.float32))
+    prev_frame = frame.clone()
+    prev_frame[..., 2] -= 1.0  # every vehicle 1 m/s slower a step ago
+    for ego_history in (False, True):
+        net = VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1], absolute_scale=4.0,
+                                            hidden=16, ego_history=ego_history))
+        x = net.node_features(frame, mask, origin, torch.zeros(3, 5), prev_frame, mask)
+        hist = x[..., -HISTORY_FEATURES:]
+        assert hist[:, 1:, 0].allclose(torch.ones(3, 3)) and hist[:, 1:, -1].eq(1).all()  # dv 1 m/s, the flag
+        assert hist[:, 0].abs().sum() == 0 if not ego_history else hist[:, 0, 0].allclose(torch.ones(3))
     # a model without history ignores the previous rows and refuses states with them
     flat = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
                                                            absolute_scale=4.0, hidden=16, history=False)))

@@ -23,7 +23,10 @@ and, aligned to them, the previous rows; presence 0 where a vehicle was not seen
 and gives each node its change of velocity and of heading over that step and its
 last step's residual against constant velocity, in its own heading frame, with a
 flag where the previous row exists. In a rollout the previous state of step k + 1 is
-the model's own prediction of step k.
+the model's own prediction of step k. The ego's own node reads none of it unless
+``ego_history``: trained on sticky random actions, where the last action predicts the
+next, a model whose ego saw its own last step predicted the ego better but planned
+worse (docs/driving.md section 2).
 """
 
 from __future__ import annotations
@@ -73,6 +76,8 @@ class DrivingModelConfig:
     history: bool = True
     #: scales of the history inputs: velocity change (m/s), position residual (m), heading change (rad)
     history_scale: list[float] = field(default_factory=lambda: [1.0, 1.0, 0.05])
+    #: whether the ego's own node reads its previous step too (off: the other vehicles' only; module docstring)
+    ego_history: bool = False
     #: whether each node also reads the vehicle ahead of it in its lane (IDM's input; :func:`leader_features`)
     leader: bool = False
 
@@ -216,7 +221,10 @@ class VehicleGNN(nn.Module):
             if prev is None:
                 hist = torch.zeros(b, n, HISTORY_FEATURES, dtype=frame.dtype, device=frame.device)
             else:
-                hist = history_features(frame, prev, prev_mask & mask, cfg.dt,
+                seen = prev_mask & mask
+                if not cfg.ego_history:
+                    seen = torch.cat([torch.zeros_like(seen[:, :1]), seen[:, 1:]], dim=1)
+                hist = history_features(frame, prev, seen, cfg.dt,
                                         torch.as_tensor(cfg.history_scale, dtype=frame.dtype))
             parts.append(hist)
         if cfg.leader:

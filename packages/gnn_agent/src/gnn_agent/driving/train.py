@@ -54,6 +54,8 @@ class TrainConfig:
     max_seconds: float = 600.0
     #: whether the network reads each vehicle's previous step (driving.model)
     history: bool = True
+    #: whether the ego's node reads its previous step too (driving.model)
+    ego_history: bool = False
     #: whether each node reads the vehicle ahead in its lane (driving.model.leader_features)
     leader: bool = False
     #: 0: squared errors; > 0: pseudo-Huber of each vehicle's error with this threshold (in residual stds)
@@ -148,7 +150,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     full = to_batch(windows, s.actions)
     model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
                                    absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
-                                   leader=cfg.leader)
+                                   ego_history=cfg.ego_history, leader=cfg.leader)
     model_cfg.delta_std = residual_std(full, model_cfg.dt)
     net = VehicleGNN(model_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
