@@ -557,3 +557,20 @@ def test_the_recorded_previous_step_is_the_same_vehicles_a_step_earlier(tiny):
         agree += np.all(np.abs(aligned - truth) < 1e-3, axis=-1)[present].sum()
         total += present.sum()
     assert agree / total > 0.98, agree / total
+
+
+def test_leader_features_find_the_car_ahead_in_the_lane():
+    import torch
+
+    from gnn_agent.driving.model import leader_features
+
+    # [x, y, vx, vy, cos h, sin h, ...]: car 0 behind car 1 in one lane, car 2 a lane over, level with car 0
+    frame = torch.tensor([[[0.0, 0.0, 20.0, 0.0, 1.0, 0.0, 1.0],
+                           [30.0, 1.0, 15.0, 0.0, 1.0, 0.0, 1.0],
+                           [10.0, 4.0, 25.0, 0.0, 1.0, 0.0, 1.0]]])
+    mask = torch.tensor([[True, True, True]])
+    out = leader_features(frame, mask, 10.0, 10.0)[0]
+    torch.testing.assert_close(out[0], torch.tensor([1.0, 30.0 / 10, 10.0 / 30.0, 5.0 / 10]))
+    assert (out[1:] == 0).all()  # nobody ahead of car 1; car 2's corridor is empty
+    # an absent leader is not one
+    assert (leader_features(frame, torch.tensor([[True, False, True]]), 10.0, 10.0)[0] == 0).all()
