@@ -26,12 +26,7 @@ from gnn_agent import load_model, load_pretrained
 from gnn_agent.models.perception import encode_frames, estimate_states, track
 from gnn_agent.models.pixel import load_pixel_model
 from gnn_agent.training.metrics import constant_velocity
-from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
-
-
-def _finite_difference(pos: np.ndarray) -> np.ndarray:
-    vel = np.diff(pos, axis=1)
-    return np.concatenate([pos, np.concatenate([vel[:, :1], vel], axis=1)], axis=-1)
+from gnn_agent.training.pixel_metrics import finite_difference_states, match_sequences, perception_metrics
 
 
 def main() -> None:
@@ -55,7 +50,7 @@ def main() -> None:
     m = perception_metrics(inferred, true)
     cnn = perception_metrics(estimate_states(track(encode_frames(model.encoder, ds.images[:k], refine=0)),
                                              ds.actions[:k], ds.config), true)
-    fd = perception_metrics(_finite_difference(inferred[..., :2]), true)
+    fd = perception_metrics(finite_difference_states(inferred[..., :2]), true)
     colors = ds.metadata.get("ball_colors", "distinct")
     print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s "
           f"({model.encoder.config.refine_steps} refinement steps)")
@@ -72,7 +67,7 @@ def main() -> None:
     print(f"| from the true positions: finite difference / the estimator, vs true velocity | "
           f"{floor:.4f} / {best:.4f} | | |")
 
-    # prediction: windows starting at frame t >= 1 (a finite-difference velocity exists)
+    # prediction: windows starting at frame t >= 1 (frame 0 has no velocity of its own)
     h = 10
     rng = np.random.default_rng(0)
     seq = rng.integers(0, k, args.windows)

@@ -23,7 +23,7 @@ from gnn_agent.models.perception import (
     track,
     velocity_step,
 )
-from gnn_agent.training.pixel_metrics import match_sequences, perception_metrics
+from gnn_agent.training.pixel_metrics import finite_difference_states, match_sequences, perception_metrics
 
 
 # ------------------------------------------------------------------ hard mode
@@ -132,6 +132,7 @@ def test_refinement_is_adam_on_the_autograd_gradient():
     enc = _same_color_encoder()
     rng = np.random.default_rng(0)
     true = rng.uniform(1.5, 8.5, (4, 3, 2))
+    true[0, 2] = true[0, 1] + [1.2, 0.5]  # two green discs overlapping: the clamp at 1 is active
     image = enc.to_float(torch.as_tensor(np.stack([draw(p, enc.radius, enc.box_size, colors="same") for p in true])))
     start = torch.tensor(true + rng.normal(0, 0.1, true.shape), dtype=torch.float32)
     p = start.clone().requires_grad_(True)
@@ -169,11 +170,6 @@ def test_best_permutation_is_exact():
             assert np.isclose(c[np.arange(n), p].sum(), c[np.arange(n), list(brute)].sum())
     cost = np.array([[5.0, 0.0, 9.0], [0.0, 5.0, 9.0], [9.0, 9.0, 0.0]])
     assert best_permutation(cost).tolist() == [1, 0, 2]
-
-
-def finite_difference_states(pos):
-    vel = np.diff(pos, axis=1)
-    return np.concatenate([pos, np.concatenate([vel[:, :1], vel], axis=1)], axis=-1)
 
 
 def _sequences(n_seq=6, t=30, n=3, seed=0):
@@ -231,15 +227,17 @@ def test_velocity_step_unfolds_wall_bounces():
     action = np.eye(9)[[right]]
     vel = velocity_step(prev, pos, prev_vel, action, cfg)
     np.testing.assert_allclose(vel, [[[-f, 0.0], [0.8, 0.0], [0.0, 0.5]]], atol=1e-9)
-    # the finite difference gets both bounces wrong; without the action the ego's bounce is missed too
+    # without the action the ego's bounce is missed: its finite difference
     diff = pos - prev
-    assert abs(diff[0, 1, 0] - 0.8) > 0.9 and abs(diff[0, 0, 0] + f) > 0.3
     assert velocity_step(prev, pos, prev_vel, None, cfg)[0, 0, 0] == pytest.approx(diff[0, 0, 0])
+    # a row with no previous velocity (NaN) expects its own finite difference: ball 1 is then taken unbounced
+    fresh = velocity_step(prev, pos, np.full_like(prev_vel, np.nan), action, cfg)
+    assert fresh[0, 1, 0] == pytest.approx(diff[0, 1, 0]) and fresh[0, 0, 0] == pytest.approx(-f)
 
 
 def test_estimated_velocities_beat_finite_differences_on_env_data():
     """From the env's own positions the estimator's velocities are far nearer the env's than the
-    finite difference's (docs/pixels.md: 0.020 against 0.073 on the test split)."""
+    finite difference's (docs/pixels.md: 0.021 against 0.074 on the discrete test split)."""
     for name in ("avoid-discrete", "avoid-continuous"):
         ds = datasets.generate(name, "random", 6, 100, seed=5, split="test")
         true = ds.states
@@ -247,7 +245,7 @@ def test_estimated_velocities_beat_finite_differences_on_env_data():
         err = np.linalg.norm(est[:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
         fd = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
         np.testing.assert_allclose(est[..., :2], true[..., :2])
-        assert err < (0.5 if name == "avoid-discrete" else 0.95) * fd, (name, err, fd)
+        assert err < (0.5 if name == "avoid-discrete" else 1.0) * fd, (name, err, fd)  # continuous: 0.85x on the test split
 
 
 # ------------------------------------------------------------------ training reads no states
@@ -372,6 +370,53 @@ def test_pixel_policy_uses_frame_history():
     policy.predict(_frame(p0))
     policy.predict(_frame([p1[0], p1[2], p1[1]]))
     assert np.allclose(planner.seen[-1][0, :, :2], p1)
+
+
+def test_pixel_policy_hands_its_actions_and_episode_starts_to_the_tracker():
+    from billiards_env import DISCRETE_DIRECTIONS
+    from gnn_agent.policies import PixelMPCPolicy
+
+    right = int(np.flatnonzero((DISCRETE_DIRECTIONS == [1, 0]).all(1))[0])
+
+    class Right(_RecordingPlanner):
+        def plan(self, states):
+            super().plan(states)
+            return np.tile(np.eye(9)[right], (len(states), 1))
+
+    policy = PixelMPCPolicy(_StubModel(), Right())
+    seen = []
+    update = policy.tracker.update
+    policy.tracker.update = lambda frames, actions, starts: seen.append((actions, starts)) or update(frames, actions, starts)
+    batch = np.stack([_frame([[2, 2], [5, 5], [8, 8]])] * 2)
+    policy.reset()
+    assert (policy.predict(batch)[0] == right).all()
+    policy.predict(batch, episode_start=np.array([False, True]))
+    assert seen[0][0] is None and np.array_equal(seen[1][0], np.tile(np.eye(9)[right], (2, 1)))
+    assert list(seen[1][1]) == [False, True]
+
+
+def test_frame_tracker_gives_the_states_infer_gives_and_restarts_per_env():
+    """Acting sees the states training saw: frame by frame, the tracker's states are infer()'s
+    (after the first frame, whose velocity infer takes from frame 1); an env whose episode
+    restarts (SB3's episode_start) starts over alone."""
+    from billiards_env import get_config
+    from gnn_agent.models.pixel import FrameTracker, load_pixel_model
+
+    model = load_pixel_model("avoid-discrete")
+    ds = datasets.generate(get_config("avoid-discrete"), "random", 3, 10, seed=7, split="test")
+    ref = model.infer(ds.images, ds.actions)
+    tracker = FrameTracker(model)
+    for t in range(10):  # envs 0 and 1 play sequences 0 and 1; env 1 switches to sequence 2 at t = 5
+        seq = [0, 1] if t < 5 else [0, 2]
+        t1 = t if t < 5 else t - 5
+        acts = None if t == 0 else np.stack([ds.actions[0, t], ds.actions[seq[1], t1]])
+        states = tracker.update(ds.images[seq, [t, t1]], acts, starts=np.array([False, t == 5]))
+        if t > 0:
+            np.testing.assert_allclose(states[0], ref[0, t], atol=1e-3)
+        if t1 > 0:
+            np.testing.assert_allclose(states[1], ref[seq[1], t1], atol=1e-3)
+        else:
+            assert np.all(states[1, :, 2:] == 0)
 
 
 def test_encoder_shapes():

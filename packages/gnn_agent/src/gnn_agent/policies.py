@@ -63,7 +63,8 @@ class PixelMPCPolicy(MPCPolicy):
     the history it needs (the last two tracked slot positions and velocities of each
     environment, :class:`~gnn_agent.models.pixel.FrameTracker`, and the actions it chose last,
     which it takes to be the ones the envs executed), infers the latent states from it and
-    plans on them; :meth:`reset` (at each episode start) clears it."""
+    plans on them. :meth:`reset` clears it for all environments; ``episode_start`` (SB3's
+    per-environment flags, as a VecEnv that resets environments on its own needs) for some."""
 
     #: what the evaluation feeds this policy (:func:`gnn_agent.evaluation.run_episodes`)
     observation_type = "pixels"
@@ -89,7 +90,7 @@ class PixelMPCPolicy(MPCPolicy):
             raise ValueError(f"PixelMPCPolicy needs frames (H, W, 3) or (K, H, W, 3), got shape {obs.shape}")
         if self.last_actions is not None and len(self.last_actions) != len(frames):
             self.last_actions = None  # a new batch of environments
-        self.last_states = self.tracker.update(frames, self.last_actions)
+        self.last_states = self.tracker.update(frames, self.last_actions, episode_start)
         actions, _ = super().predict(self.last_states, deterministic=deterministic)
         acts = np.atleast_1d(np.asarray(actions))
         self.last_actions = np.eye(self.model.action_dim)[acts] if self.discrete else acts.reshape(len(frames), -1)

@@ -164,12 +164,7 @@ class InteractionNetwork(nn.Module):
         documented action rule: discrete, set to action_force x direction; continuous,
         v + ego_accel_scale x a, speed capped at ego_max_speed); the others' current velocities."""
         vel = state[..., 2:]
-        if self.config.action_dim == 2:
-            u = vel[:, 0] + self.accel_scale * action
-            speed = torch.sqrt((u**2).sum(-1, keepdim=True) + 1e-12)
-            u = u * torch.clamp(self.max_ego_speed / speed, max=1.0)
-        else:
-            u = action @ self.directions.to(action.dtype)
+        u = ego_command(vel[:, 0], action, self.directions, self.accel_scale, self.max_ego_speed)
         return torch.cat([u[:, None], vel[:, 1:]], dim=1)
 
     # -------------------------------------------------------------- features
@@ -289,6 +284,19 @@ class InteractionNetwork(nn.Module):
         vel = torch.cat([vel[:, :1] * (1 - q[:, None]), vel[:, 1:]], dim=1)
         pos = torch.minimum(torch.maximum(pos, torch.zeros_like(pos)), self.box_size.expand(2))
         return torch.cat([pos, vel], dim=-1), log_no_contact
+
+
+def ego_command(vel: torch.Tensor, action: torch.Tensor, directions: torch.Tensor, accel_scale: float,
+                max_speed: float) -> torch.Tensor:
+    """The env's documented action rule (billiards_env.physics): the ego's velocity (B, 2) after
+    its action (B, A), before any contact or wall. One-hot rows (A = 9) set it to ``directions``
+    (action_force x each direction); a continuous action (A = 2, within its bound) adds
+    ``accel_scale`` x a, the speed then capped at ``max_speed``."""
+    if action.shape[-1] == 2:
+        u = vel + accel_scale * action
+        speed = torch.sqrt((u**2).sum(-1, keepdim=True) + 1e-12)
+        return u * torch.clamp(max_speed / speed, max=1.0)
+    return action @ directions.to(action.dtype)
 
 
 def free_flight(pos: torch.Tensor, vel: torch.Tensor, t, radius, size) -> tuple[torch.Tensor, torch.Tensor]:

@@ -34,7 +34,7 @@ from torch import nn
 from billiards_env import DISCRETE_DIRECTIONS, BilliardsConfig
 from billiards_env.render import COLORS
 
-from .gnn import free_flight
+from .gnn import ego_command, free_flight
 
 #: exact assignment by enumeration is used up to this many objects (7! = 5040 permutations)
 MAX_ASSIGN = 7
@@ -83,15 +83,22 @@ class PerceptionConfig:
         return config
 
 
+def _coverage(pos: torch.Tensor, radius: float, box_size: float, image_size: int):
+    """The renderer's geometry: for positions (B, K, 2), each pixel centre's offset from each disc
+    centre (dx (B, K, 1, W), dy (B, K, H, 1)), their distance and the coverage before clamping to
+    [0, 1] (B, K, H, W): ``(radius - dist) / pixel + 0.5``."""
+    px = box_size / image_size
+    centres = (torch.arange(image_size, dtype=pos.dtype, device=pos.device) + 0.5) * px
+    dx = centres[None, None, None, :] - pos[..., 0, None, None]
+    dy = centres.flip(0)[None, None, :, None] - pos[..., 1, None, None]
+    dist = torch.sqrt(dx**2 + dy**2 + 1e-8)
+    return dx, dy, dist, (radius - dist) / px + 0.5
+
+
 def render_discs(pos: torch.Tensor, colors: torch.Tensor, radius: float, box_size: float, image_size: int) -> torch.Tensor:
     """(B, K, 2) positions (box units), (K, 3) or (B, K, 3) colours in [0, 1] -> per-slot images
     (B, K, 3, H, W): the env's renderer (pixel-coverage anti-aliasing, row 0 the top), in torch."""
-    px = box_size / image_size
-    centres = (torch.arange(image_size, dtype=pos.dtype, device=pos.device) + 0.5) * px
-    dx = centres[None, None, None, :] - pos[..., 0, None, None]  # (B, K, 1, W)
-    dy = centres.flip(0)[None, None, :, None] - pos[..., 1, None, None]  # (B, K, H, 1)
-    dist = torch.sqrt(dx**2 + dy**2 + 1e-8)
-    cover = torch.clamp((radius - dist) / px + 0.5, 0.0, 1.0)  # (B, K, H, W)
+    cover = torch.clamp(_coverage(pos, radius, box_size, image_size)[3], 0.0, 1.0)  # (B, K, H, W)
     colors = colors if colors.dim() == 3 else colors[None].expand(pos.shape[0], -1, -1)
     return cover[:, :, None] * colors[..., None, None]
 
@@ -237,20 +244,24 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     ``prev``: per ball and axis, whichever of the finite difference ``pos - prev`` and the two
     wall-bounce unfoldings (the velocity after bouncing off the low or the high wall within the
     step, ``pos + prev - 2 wall``) is nearest the velocity the dynamics lead one to expect. That
-    expectation is each ball's previous velocity ``prev_vel`` (the finite difference where there
-    is none) and, for the ego (slot 0), the env's documented action rule applied to it; each is
-    flown one step from ``prev`` with wall bounces. ``action`` (B, A) led from ``prev`` to ``pos``
-    (one-hot for discrete actions; None: the ego is expected to keep its velocity)."""
+    expectation is each ball's previous velocity ``prev_vel`` and, for the ego (slot 0), the env's
+    action rule (:func:`~.gnn.ego_command`) applied to it, each flown one step from ``prev`` with
+    wall bounces. Rows of ``prev_vel`` that are NaN (or all rows, if it is None) have no previous
+    velocity: their expectation is the finite difference itself, which already holds the action
+    (a discrete action, which sets the velocity, is still applied). ``action`` (B, A) led from
+    ``prev`` to ``pos`` (one-hot for discrete actions; None: the ego is expected to keep its velocity)."""
     diff = pos - prev
-    expect = np.array(diff if prev_vel is None else prev_vel, dtype=np.float64, copy=True)
+    fresh = np.ones(len(pos), bool) if prev_vel is None else np.isnan(prev_vel).any(axis=(1, 2))
+    expect = np.array(diff if prev_vel is None else np.where(fresh[:, None, None], diff, prev_vel), dtype=np.float64)
     if action is not None:
         action = np.asarray(action, dtype=np.float64)
-        if config.action_mode == "discrete":
-            expect[:, 0] = config.action_force * (action @ DISCRETE_DIRECTIONS)
-        else:
-            u = expect[:, 0] + config.ego_accel_scale * action
-            speed = np.linalg.norm(u, axis=-1, keepdims=True)
-            expect[:, 0] = u * np.minimum(1.0, config.ego_max_speed / np.maximum(speed, 1e-12))
+        if action.shape[-1] == 2:
+            action = np.clip(action, -config.ego_action_bound, config.ego_action_bound)  # as the env does
+        directions = torch.from_numpy(DISCRETE_DIRECTIONS * config.action_force)
+        u = ego_command(torch.from_numpy(expect[:, 0]), torch.from_numpy(action), directions,
+                        config.ego_accel_scale, config.ego_max_speed).numpy()
+        keep = fresh & (action.shape[-1] == 2)  # a continuous action is already in a fresh row's difference
+        expect[:, 0] = np.where(keep[:, None], expect[:, 0], u)
     _, flown = free_flight(torch.from_numpy(prev), torch.from_numpy(expect), 1.0, config.radius, config.size)
     low = pos + prev - 2 * config.radius  # after a bounce off the low wall: moving up
     high = pos + prev - 2 * (config.size - config.radius)  # off the high wall: moving down
@@ -282,15 +293,10 @@ def refine_positions(encoder: SlotEncoder, image: torch.Tensor, pos: torch.Tenso
     Adam works per coordinate, so each frame's result does not depend on the others in the batch."""
     b1, b2, eps = 0.9, 0.999, 1e-8
     colors = encoder.colors().detach().to(pos)  # (K, 3)
-    size = encoder.config.image_size
-    px = encoder.box_size / size
-    centres = (torch.arange(size, dtype=pos.dtype, device=pos.device) + 0.5) * px
-    cx, cy = centres[None, None, None, :], centres.flip(0)[None, None, :, None]
+    px = encoder.box_size / encoder.config.image_size
     p, m, v = pos.clone(), torch.zeros_like(pos), torch.zeros_like(pos)
     for t in range(1, steps + 1):
-        dx, dy = cx - p[..., 0, None, None], cy - p[..., 1, None, None]  # (B, K, 1, W), (B, K, H, 1)
-        dist = torch.sqrt(dx**2 + dy**2 + 1e-8)
-        u = (encoder.radius - dist) / px + 0.5  # coverage before clamping, (B, K, H, W)
+        dx, dy, dist, u = _coverage(p, encoder.radius, encoder.box_size, encoder.config.image_size)
         drawn = torch.einsum("bkhw,kc->bchw", u.clamp(0.0, 1.0), colors)
         g_drawn = 2 * (drawn.clamp(0.0, 1.0) - image) * ((drawn >= 0) & (drawn <= 1))
         g_u = torch.einsum("bchw,kc->bkhw", g_drawn, colors) * ((u >= 0) & (u <= 1)) / (px * dist)

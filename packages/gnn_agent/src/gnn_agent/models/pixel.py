@@ -22,9 +22,8 @@ from .perception import (
     SlotEncoder,
     best_permutation,
     encode_frames,
-    estimate_states,
+    infer_states,
     render_discs,
-    track,
     velocity_step,
 )
 
@@ -55,7 +54,7 @@ class PixelWorldModel:
     def infer(self, frames: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Frame histories (B, T, H, W, 3) uint8 and their actions (B, T, A) (``actions[:, t]`` led
         to frame t) -> latent states (B, T, n, 4), tracked (:func:`~.perception.estimate_states`)."""
-        return estimate_states(track(encode_frames(self.encoder, frames)), actions, self.config)
+        return infer_states(self.encoder, frames, actions)
 
     def encode(self, frames: np.ndarray) -> np.ndarray:
         """Single frames (..., H, W, 3) -> untracked slot positions (..., n, 2)."""
@@ -78,35 +77,43 @@ class FrameTracker:
     positions and the last velocities of each of K environments. Each new frame's slots are put
     in order (matched to the constant-velocity prediction) and given velocities by
     :func:`~.perception.velocity_step` from the previous frame and the actions that led to the
-    new one. With no history (the first frame of an episode) velocities are 0."""
+    new one, as :meth:`PixelWorldModel.infer` does for a whole sequence. An environment's first
+    frame (after :meth:`reset`, or where ``starts`` says so) has velocity 0."""
 
     def __init__(self, model: PixelWorldModel) -> None:
         self.model = model
         self.history: list[np.ndarray] = []  # at most two (K, n, 2) arrays, oldest first
-        self.velocity: np.ndarray | None = None  # (K, n, 2) at the last frame, None before the second
+        self.velocity: np.ndarray | None = None  # (K, n, 2) at the last frame; NaN rows: no velocity yet
 
     def reset(self) -> None:
         self.history, self.velocity = [], None
 
-    def update(self, frames: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
+    def update(self, frames: np.ndarray, actions: np.ndarray | None = None, starts: np.ndarray | None = None) -> np.ndarray:
         """frames (K, H, W, 3), the actions (K, A) in the model's format that led to them (None:
-        unknown, or the episode's first frame) -> states (K, n, 4), and remember them."""
+        unknown), ``starts`` (K,) bool: the environments whose episode begins with this frame
+        (SB3's ``episode_start``) -> states (K, n, 4), and remember them."""
         pos = self.model.encode(frames)  # (K, n, 2)
         if self.history and self.history[-1].shape != pos.shape:
             self.reset()  # a new batch of environments
-        if self.history:
+        starts = np.zeros(len(pos), bool) if starts is None else np.broadcast_to(np.asarray(starts, bool), len(pos))
+        starts = starts | (not self.history)
+        vel = np.zeros_like(pos)
+        if not starts.all():
             prev = self.history[-1]
             pred = prev if len(self.history) == 1 else 2 * prev - self.history[-2]
             n = pos.shape[1]
-            if n > 2:  # reorder slots 1.. (the ego is slot 0 by its colour)
+            if n > 2:  # reorder slots 1.. (the ego is slot 0 by its colour); not at an episode's first frame
                 cost = ((pred[:, 1:, None] - pos[:, None, 1:]) ** 2).sum(-1)  # (K, n-1, n-1)
                 perm = best_permutation(cost) + 1
-                pos = np.concatenate([pos[:, :1], np.take_along_axis(pos, perm[..., None], axis=1)], axis=1)
+                ordered = np.concatenate([pos[:, :1], np.take_along_axis(pos, perm[..., None], axis=1)], axis=1)
+                pos = np.where(starts[:, None, None], pos, ordered)
             vel = velocity_step(prev, pos, self.velocity, actions, self.model.config)
-            self.velocity = vel
-        else:
-            vel = np.zeros_like(pos)
-        self.history = [*self.history[-1:], pos]
+            vel[starts] = 0.0
+        older = self.history[-1].copy() if self.history else pos.copy()
+        older[starts] = pos[starts]  # a first frame predicts itself next (as track does at t = 1)
+        self.history = [older, pos]
+        self.velocity = vel.copy()
+        self.velocity[starts] = np.nan  # the next frame's expectation is its own finite difference
         return np.concatenate([pos, vel], axis=-1)
 
 

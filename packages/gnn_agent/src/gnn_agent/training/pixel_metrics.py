@@ -8,8 +8,8 @@ and that matching is kept for the whole sequence (STOVE's protocol):
 - identity-swap rate: the fraction of sequences in which some frame's own best
   assignment differs from the sequence's fixed one;
 - velocity error: the mean distance of the slots' velocity to the balls' true
-  velocity (and to the true positions' finite difference, which
-  is what a perfect perception would reach).
+  velocity (``vel_err``), and to the true positions' finite difference
+  (``vel_err_fd``; what a perfect perception's finite difference would give).
 """
 
 from __future__ import annotations
@@ -20,6 +20,16 @@ from ..models.perception import best_permutation
 
 #: frames the fixed slot-to-ball matching of a sequence is chosen on
 MATCH_FRAMES = 3
+
+
+def finite_difference_states(positions: np.ndarray) -> np.ndarray:
+    """Positions (N, T, K, 2) -> states (N, T, K, 4) with velocity p_t - p_{t-1} (frame 0: frame
+    1's): the plain finite difference, the baseline the pixel model's velocity estimator is
+    measured against."""
+    pos = np.asarray(positions, dtype=np.float64)
+    vel = np.diff(pos, axis=1)
+    vel = np.concatenate([vel[:, :1], vel], axis=1) if pos.shape[1] > 1 else np.zeros_like(pos)
+    return np.concatenate([pos, vel], axis=-1)
 
 
 def pair_costs(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
