@@ -467,6 +467,21 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
         make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
 
 
+def test_a_pixel_model_of_the_old_format_is_refused(tmp_path):
+    import json
+    import shutil
+
+    from gnn_agent.models.pixel import load_pixel_model, pretrained_pixel_path
+    from gnn_agent.training.checkpoint import CheckpointError
+
+    old = tmp_path / "old"
+    shutil.copytree(pretrained_pixel_path("avoid-discrete").parent, old)
+    meta = json.loads((old / "pixel.json").read_text())
+    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 1}))
+    with pytest.raises(CheckpointError, match="Train the GNN stage again"):
+        load_pixel_model(old)
+
+
 @pytest.mark.parametrize("preset,colors", [("avoid-continuous", "distinct"), ("avoid-discrete", "distinct"),
                                            ("avoid-discrete", "same")])
 def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(preset, colors):

@@ -39,7 +39,7 @@ from safetensors.torch import save as save_bytes
 from billiards_env import BilliardsConfig, datasets
 
 from ..models.perception import REFINE_STEPS, PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
-from ..models.pixel import PIXEL_FORMAT
+from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION
 from ..options import nonnegative_float, nonnegative_int, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
 from .checkpoint import CheckpointError
@@ -305,7 +305,7 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
         f"({time.perf_counter() - t0:.0f} s)")
     # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
-    write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": 1,
+    write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": PIXEL_VERSION,
                                     "perception": "perception/last.json", "dynamics": "dynamics",
                                     "ball_colors": train.ball_colors})
     result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
