@@ -271,16 +271,24 @@ class VehicleGNN(nn.Module):
         return nxt, torch.nn.functional.logsigmoid(-logits).sum(-1)
 
 
-def recentre(frame: torch.Tensor, origin: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Move the frame's origin to the ego's position."""
-    ego = frame[:, :1, :2]
-    pos = (frame[..., :2] - ego) * mask[..., None]
-    return torch.cat([pos, frame[..., 2:]], dim=-1), origin + ego[:, 0]
-
-
 def shift(frame: torch.Tensor, by: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Positions of a frame minus ``by`` (B, 2), where ``mask``."""
     return torch.cat([(frame[..., :2] - by[:, None]) * mask[..., None], frame[..., 2:]], dim=-1)
+
+
+def recentre(frame: torch.Tensor, origin: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Move the frame's origin to the ego's position."""
+    ego = frame[:, 0, :2]
+    return shift(frame, ego, mask), origin + ego
+
+
+def advance(frame: torch.Tensor, nxt: torch.Tensor, origin: torch.Tensor,
+            mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """After a step from ``frame`` to ``nxt`` (both in the coordinates of ``origin``): the next
+    step's frame and origin (re-centred on the ego) and its previous frame (``frame``, moved into
+    the new coordinates), as both the rollout and the training unroll need them."""
+    nxt, new_origin = recentre(nxt, origin, mask)
+    return nxt, new_origin, shift(frame, new_origin - origin, mask)
 
 
 def collision_probability(log_no: torch.Tensor) -> torch.Tensor:
@@ -343,10 +351,9 @@ class DrivingWorldModel:
             out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * ROW else now)
             probs.append(collision_probability(log_no))
             last = now
-            prev, prev_mask = frame, mask  # the next step's previous frame: this step's (predicted) state
-            frame, new_origin = recentre(nxt, origin, mask)
-            prev = shift(prev, new_origin - origin, mask)
-            origin = new_origin
+            # the next step's previous frame: this step's (predicted) state
+            frame, origin, prev = advance(frame, nxt, origin, mask)
+            prev_mask = mask
         return torch.stack(out, 1).double().numpy(), torch.stack(probs, 1).double().numpy()
 
 

@@ -173,6 +173,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     world = DrivingWorldModel(model)
     cem = CEMConfig(horizon=cfg.horizon, population=cfg.population, elites=8, iterations=cfg.iterations)
     rows, gif = [], None
+    # what GNN-MPC's episodes depend on: the planner's settings and the model file
+    mpc_key = {"cem": asdict(cem), "crash_cost": cfg.crash_cost, "model": sha256_file(out / "model.safetensors")}
     for method in cfg.method_list():
         key: dict = {"episodes": cfg.episodes}
         env = None
@@ -184,7 +186,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         else:
             policy = _driver(method, s, world, cem, cfg.crash_cost)
             if method == "gnn-mpc":
-                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+                key.update(mpc_key)
         episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
             run_episode(s.name, p, EVAL_SEED + i, env=e) for i in range(cfg.episodes)])
         if env is not None:
@@ -198,7 +200,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         for method in [m for m in cfg.method_list() if m in PAIR_METHODS]:
             key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
             if method == "gnn-mpc":
-                key.update(cem=asdict(cem), crash_cost=cfg.crash_cost, model=sha256_file(out / "model.safetensors"))
+                key.update(mpc_key)
             episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode, timings, lambda m=method: [
                 multi.run_episode([_driver(m, s, world, cem, cfg.crash_cost) for _ in range(2)], EVAL_SEED + i)
                 for i in range(cfg.pair_episodes)])

@@ -29,12 +29,11 @@ from .model import (
     FRAME,
     DrivingModelConfig,
     VehicleGNN,
+    advance,
     collision_bce,
     collision_probability,
     constant_velocity,
-    recentre,
     rows_to_frame,
-    shift,
 )
 
 #: the loss weights of the frame's features: the headings' residuals (lane changes that other
@@ -121,9 +120,8 @@ def unroll(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tenso
         nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t], prev, prev_mask)
         frames.append(nxt + torch.cat([offset, torch.zeros_like(nxt[..., 2:])[:, 0]], dim=-1)[:, None] * mask[..., None])
         logs.append(log_no)
-        prev, prev_mask = frame, mask
-        frame, new_origin = recentre(nxt, origin + offset, mask)
-        prev = shift(prev, new_origin - origin - offset, mask)
+        frame, new_origin, prev = advance(frame, nxt, origin + offset, mask)
+        prev_mask = mask
         offset = new_origin - origin
     return torch.stack(frames, 1), torch.stack(logs, 1)
 
