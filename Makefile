@@ -56,12 +56,12 @@ pretrained-pixel: $(STAMP)
 	$(VENV)/bin/billiards-env generate --preset avoid-discrete --train 200 --test 50 --ball-colors same \
 	  --out data/avoid-discrete-same-pixels -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels --out runs/pixel-avoid-discrete \
-	  --perception-steps 500 --eval-every 250 --epochs 12 --steps-per-epoch 300 --eval-windows 500 --threads 1 -q
+	  --perception-steps 500 --eval-every 250 --epochs 20 --steps-per-epoch 1000 --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-same-pixels \
-	  --out runs/pixel-avoid-discrete-same --perception-steps 600 --eval-every 150 --epochs 12 --steps-per-epoch 300 \
+	  --out runs/pixel-avoid-discrete-same --perception-steps 600 --eval-every 150 --epochs 20 --steps-per-epoch 1000 \
 	  --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels --out runs/pixel-avoid-continuous \
-	  --perception-steps 500 --eval-every 250 --epochs 12 --steps-per-epoch 300 --eval-windows 500 --seed 1 \
+	  --perception-steps 500 --eval-every 250 --epochs 20 --steps-per-epoch 1000 --eval-windows 500 --seed 1 \
 	  --threads 1 -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pixel-$$p --name $$p; done

@@ -235,9 +235,65 @@ def test_velocity_step_unfolds_wall_bounces():
     assert fresh[0, 1, 0] == pytest.approx(diff[0, 1, 0]) and fresh[0, 0, 0] == pytest.approx(-f)
 
 
+@pytest.mark.parametrize("preset", ["avoid-discrete", "avoid-continuous"])
+def test_velocity_step_reads_the_ego_contact_rule(preset):
+    """The env stops the ego at a contact (billiards_env.physics): from the env's own positions the
+    estimator gives the ego velocity 0 after a step into a ball, and after a free step (a wall
+    bounce included) exactly the env's velocity, not a difference of positions."""
+    from billiards_env import DISCRETE_DIRECTIONS, World, get_config
+
+    cfg = get_config(preset)
+    right = int(np.flatnonzero((DISCRETE_DIRECTIONS == [1, 0]).all(1))[0])
+    action = np.eye(9)[right] if preset == "avoid-discrete" else np.array([2.0, 0.0])
+    ego_vel = [0.0, 0.0] if preset == "avoid-discrete" else [0.3, 0.0]
+    cases = {  # the ego at (x, 5) heading right; ball 1 ahead of it or out of the way, ball 2 far off
+        "contact": [[4.0, 5.0, *ego_vel], [6.4, 5.0, 0.0, 0.0], [5.0, 1.5, 0.1, 0.0]],
+        "free": [[4.0, 5.0, *ego_vel], [4.0, 8.5, 0.0, 0.0], [5.0, 1.5, 0.1, 0.0]],
+        "wall": [[8.7, 5.0, *ego_vel], [4.0, 8.5, 0.0, 0.0], [5.0, 1.5, 0.1, 0.0]],
+    }
+    for name, start in cases.items():
+        world = World(cfg)
+        world.set_state(np.array(start))
+        touched = world.step(int(np.argmax(action)) if preset == "avoid-discrete" else action)
+        end = world.get_state()
+        assert (touched > 0) == (name == "contact"), name
+        prev, pos = np.array(start)[None, :, :2], end[None, :, :2]
+        vel = velocity_step(prev, pos, np.array(start)[None, :, 2:], action[None], cfg)
+        if name == "contact":
+            assert np.all(end[0, 2:] == 0.0) and np.all(vel[0, 0] == 0.0)
+        else:
+            np.testing.assert_allclose(vel[0, 0], end[0, 2:], atol=1e-12, err_msg=name)
+        if name == "wall":
+            assert end[0, 2] < 0  # it did bounce
+        # a contact known from the rewards overrides the reading either way
+        told = velocity_step(prev, pos, np.array(start)[None, :, 2:], action[None], cfg, contact=[name != "contact"])
+        assert np.all(told[0, 0] == 0.0) == (name != "contact"), name
+    # the finite difference of a step into a ball is short of the command, not zero: the rule is what reads it
+    world = World(cfg)
+    world.set_state(np.array(cases["contact"]))
+    world.step(int(np.argmax(action)) if preset == "avoid-discrete" else action)
+    assert np.linalg.norm(world.get_state()[0, :2] - np.array(cases["contact"])[0, :2]) > 0.05
+
+
+def test_the_gnn_trains_on_the_ego_stops_the_rewards_report(tmp_path):
+    """inferred_windows reads the ego's contacts from the rewards (the env stops the ego at a
+    contact): with every step rewarded -1 every ego velocity of the windows is 0, and none is with none."""
+    from gnn_agent.models.perception import PerceptionConfig, SlotEncoder
+    from gnn_agent.training.pixel_trainer import inferred_windows, load_frames
+
+    data = load_frames(_tiny_data(tmp_path) / "train.npz")
+    torch.manual_seed(0)
+    encoder = SlotEncoder(PerceptionConfig(env=data.config.to_dict(), channels=4, refine_steps=0))
+    for reward, all_zero in ((-1.0, True), (0.0, False)):
+        data.rewards = np.full_like(data.rewards, reward)
+        ego = inferred_windows(encoder, data).seq[:, :, 0, 2:]
+        assert bool((ego == 0).all()) == all_zero
+
+
 def test_estimated_velocities_beat_finite_differences_on_env_data():
     """From the env's own positions the estimator's velocities are far nearer the env's than the
-    finite difference's (docs/pixels.md: 0.021 against 0.074 on the discrete test split)."""
+    finite difference's (docs/pixels.md: 0.012 against 0.074 on the discrete test split, 0.043
+    against 0.107 continuous)."""
     for name in ("avoid-discrete", "avoid-continuous"):
         ds = datasets.generate(name, "random", 6, 100, seed=5, split="test")
         true = ds.states
@@ -245,7 +301,7 @@ def test_estimated_velocities_beat_finite_differences_on_env_data():
         err = np.linalg.norm(est[:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
         fd = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
         np.testing.assert_allclose(est[..., :2], true[..., :2])
-        assert err < (0.5 if name == "avoid-discrete" else 1.0) * fd, (name, err, fd)  # continuous: 0.85x on the test split
+        assert err < (0.3 if name == "avoid-discrete" else 0.5) * fd, (name, err, fd)  # 0.19x / 0.32x here
 
 
 # ------------------------------------------------------------------ training reads no states
@@ -467,7 +523,8 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
         make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
 
 
-def test_a_pixel_model_of_the_old_format_is_refused(tmp_path):
+@pytest.mark.parametrize("version", [1, 2])
+def test_a_pixel_model_of_an_old_format_is_refused(tmp_path, version):
     import json
     import shutil
 
@@ -477,7 +534,7 @@ def test_a_pixel_model_of_the_old_format_is_refused(tmp_path):
     old = tmp_path / "old"
     shutil.copytree(pretrained_pixel_path("avoid-discrete").parent, old)
     meta = json.loads((old / "pixel.json").read_text())
-    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 1}))
+    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": version}))
     with pytest.raises(CheckpointError, match="Train the GNN stage again"):
         load_pixel_model(old)
 
@@ -495,6 +552,6 @@ def test_shipped_pixel_models_load_by_name_and_track_a_test_sequence(preset, col
     ds = datasets.generate(preset, "random", 4, MAX_EPISODE_STEPS, seed=123, split="test", ball_colors=colors)
     m = perception_metrics(model.infer(ds.images, ds.actions), ds.states)
     assert m["pos_err"] < 0.02 and m["swap_rate"] == 0.0  # docs/pixels.md, with margin
-    assert m["vel_err"] < (0.15 if preset == "avoid-continuous" else 0.05)
+    assert m["vel_err"] < (0.08 if preset == "avoid-continuous" else 0.03)  # 0.056 / 0.014 / 0.016 here
     with pytest.raises(ValueError, match="no shipped pixel model"):
         shipped_pixel_name("avoid-continuous", "same")

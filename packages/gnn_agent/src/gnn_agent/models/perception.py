@@ -15,7 +15,7 @@ error through that renderer (:func:`refine_positions`).
 Identities over time come from tracking, as in STOVE: a frame's non-ego slots
 are reordered by the assignment that best matches the previous frames'
 constant-velocity prediction (:func:`track`); velocities come from the
-tracked positions and the actions, wall bounces unfolded (:func:`velocity_step`). :func:`best_permutation` is the exact
+tracked positions and the actions, wall bounces unfolded and the ego's contacts read by the env's rule (:func:`velocity_step`). :func:`best_permutation` is the exact
 assignment (all permutations, n <= 7), so nothing needs scipy.
 """
 
@@ -42,6 +42,13 @@ MAX_ASSIGN = 7
 #: and their step size in box units (docs/pixels.md, "Refinement")
 REFINE_STEPS = 40
 REFINE_LR = 0.02
+#: the ego's contact rule in :func:`velocity_step` (box units; how they were chosen: docs/pixels.md,
+#: "Velocities"): a contact is read where the ego covered more
+#: than EGO_SHORTFALL less ground than commanded or ends within EGO_CONTACT_MARGIN of touching a
+#: ball; the commanded velocity is taken where the ego ends within EGO_AGREE of where it flies it
+EGO_SHORTFALL = 0.05
+EGO_CONTACT_MARGIN = 0.03
+EGO_AGREE = 0.03
 
 
 @dataclass
@@ -239,7 +246,7 @@ def track(positions: np.ndarray) -> np.ndarray:
 
 
 def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None, action: np.ndarray | None,
-                  config: BilliardsConfig) -> np.ndarray:
+                  config: BilliardsConfig, contact: np.ndarray | None = None) -> np.ndarray:
     """The velocities (B, K, 2) at the frame with positions ``pos`` (B, K, 2), the frame before at
     ``prev``: per ball and axis, whichever of the finite difference ``pos - prev`` and the two
     wall-bounce unfoldings (the velocity after bouncing off the low or the high wall within the
@@ -249,7 +256,15 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     wall bounces. Rows of ``prev_vel`` that are NaN (or all rows, if it is None) have no previous
     velocity: their expectation is the finite difference itself, which already holds the action
     (a discrete action, which sets the velocity, is still applied). ``action`` (B, A) led from
-    ``prev`` to ``pos`` (one-hot for discrete actions; None: the ego is expected to keep its velocity)."""
+    ``prev`` to ``pos`` (one-hot for discrete actions; None: the ego is expected to keep its velocity).
+
+    With the action known, the ego (a kinematic body, billiards_env.physics) follows the env's
+    contact rule: it is taken as stopped by a contact (velocity 0) where it covered more than
+    ``EGO_SHORTFALL`` less ground than its command asked, or ends within ``EGO_CONTACT_MARGIN`` of
+    touching a ball; otherwise, where it ends within ``EGO_AGREE`` of where its command flies it,
+    its velocity is the commanded one after the walls' bounces (exact, not a difference of two
+    noisy positions). ``contact`` (B,) bool, where known (the rewards of a recording: -1 for a step
+    with an ego contact), says which egos touched a ball in the step, in place of that reading."""
     diff = pos - prev
     fresh = np.ones(len(pos), bool) if prev_vel is None else np.isnan(prev_vel).any(axis=(1, 2))
     expect = np.array(diff if prev_vel is None else np.where(fresh[:, None, None], diff, prev_vel), dtype=np.float64)
@@ -262,21 +277,33 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
                         config.ego_accel_scale, config.ego_max_speed).numpy()
         keep = fresh & (action.shape[-1] == 2)  # a continuous action is already in a fresh row's difference
         expect[:, 0] = np.where(keep[:, None], expect[:, 0], u)
-    _, flown = free_flight(torch.from_numpy(prev), torch.from_numpy(expect), 1.0, config.radius, config.size)
+    flown_pos, flown = (x.numpy() for x in free_flight(torch.from_numpy(prev), torch.from_numpy(expect), 1.0,
+                                                       config.radius, config.size))
     low = pos + prev - 2 * config.radius  # after a bounce off the low wall: moving up
     high = pos + prev - 2 * (config.size - config.radius)  # off the high wall: moving down
     cands = np.stack([diff, np.where(low > 0, low, np.inf), np.where(high < 0, high, np.inf)])
-    pick = np.argmin(np.abs(cands - flown.numpy()[None]), axis=0)
-    return np.take_along_axis(cands, pick[None], axis=0)[0]
+    pick = np.argmin(np.abs(cands - flown[None]), axis=0)
+    vel = np.take_along_axis(cands, pick[None], axis=0)[0]
+    if action is not None:
+        speed = np.linalg.norm(expect[:, 0], axis=-1)
+        short = speed - np.linalg.norm(vel[:, 0], axis=-1) > EGO_SHORTFALL
+        gap = np.linalg.norm(pos[:, 1:] - pos[:, :1], axis=-1).min(-1, initial=np.inf) - 2 * config.radius
+        stopped = (short | (gap < EGO_CONTACT_MARGIN)) & ~keep if contact is None else np.asarray(contact, bool)
+        agree = (np.linalg.norm(pos[:, 0] - flown_pos[:, 0], axis=-1) < EGO_AGREE) & ~keep
+        vel[:, 0] = np.where(stopped[:, None], 0.0, np.where(agree[:, None], flown[:, 0], vel[:, 0]))
+    return vel
 
 
-def estimate_states(positions: np.ndarray, actions: np.ndarray, config: BilliardsConfig) -> np.ndarray:
+def estimate_states(positions: np.ndarray, actions: np.ndarray, config: BilliardsConfig,
+                    contacts: np.ndarray | None = None) -> np.ndarray:
     """Tracked positions (N, T, K, 2) and the actions (N, T, A) (``actions[:, t]`` led to frame t)
-    -> states (N, T, K, 4) with :func:`velocity_step`'s velocities, frame by frame (frame 0: frame 1's)."""
+    -> states (N, T, K, 4) with :func:`velocity_step`'s velocities, frame by frame (frame 0: frame 1's).
+    ``contacts`` (N, T) bool, where known: the ego touched a ball in the step that led to frame t."""
     pos = np.asarray(positions, dtype=np.float64)
     vel = np.zeros_like(pos)
     for t in range(1, pos.shape[1]):
-        vel[:, t] = velocity_step(pos[:, t - 1], pos[:, t], vel[:, t - 1] if t > 1 else None, actions[:, t], config)
+        vel[:, t] = velocity_step(pos[:, t - 1], pos[:, t], vel[:, t - 1] if t > 1 else None, actions[:, t], config,
+                                  None if contacts is None else contacts[:, t])
     if pos.shape[1] > 1:
         vel[:, 0] = vel[:, 1]
     return np.concatenate([pos, vel], axis=-1)
@@ -327,7 +354,8 @@ def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512, re
     return pos.reshape(*lead, encoder.config.n_slots, 2)
 
 
-def infer_states(encoder: SlotEncoder, frames: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Sequences of frames (N, T, H, W, 3) and their actions (N, T, A) -> tracked latent states
-    (N, T, K, 4) in box units (:func:`estimate_states`)."""
-    return estimate_states(track(encode_frames(encoder, frames)), actions, encoder.config.env_config)
+def infer_states(encoder: SlotEncoder, frames: np.ndarray, actions: np.ndarray,
+                 contacts: np.ndarray | None = None) -> np.ndarray:
+    """Sequences of frames (N, T, H, W, 3) and their actions (N, T, A) (and the ego's contacts
+    (N, T), where known) -> tracked latent states (N, T, K, 4) in box units (:func:`estimate_states`)."""
+    return estimate_states(track(encode_frames(encoder, frames)), actions, encoder.config.env_config, contacts)

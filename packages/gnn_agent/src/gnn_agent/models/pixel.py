@@ -118,9 +118,9 @@ class FrameTracker:
 
 
 PIXEL_FORMAT = "gnn-agent-pixel-model"
-#: 2: the GNN is trained on refined positions and estimated velocities (1: the CNN's positions and
-#: finite differences, which the current inference no longer produces)
-PIXEL_VERSION = 2
+#: 3: the GNN is trained on refined positions and estimated velocities with the ego's contact rule
+#: (2: without it; 1: the CNN's positions and finite differences), which is what the current inference gives
+PIXEL_VERSION = 3
 #: the pixel models shipped in the wheel (``gnn_agent/pretrained/pixel/NAME/pixel.json``): one per avoidance
 #: preset, and ``PRESET-same`` for hard mode (``ball_colors="same"``)
 PRETRAINED_PIXEL = ("avoid-continuous", "avoid-discrete", "avoid-discrete-same")
@@ -154,7 +154,8 @@ def _index(path: Path) -> tuple[Path, dict]:
     if meta.get("format_version") != PIXEL_VERSION:
         raise CheckpointError(
             f"{index}: pixel model format {meta.get('format_version')!r}, this version reads {PIXEL_VERSION}: its GNN "
-            "was trained on states the current inference (refined positions, estimated velocities) no longer gives. "
+            "was trained on states the current inference (refined positions, velocities estimated with the ego's "
+            "contact rule) no longer gives. "
             "Train the GNN stage again: remove the run's dynamics/ and rerun `gnn-agent train --model pixel` with "
             "--resume (the image model is reused)")
     return index, meta

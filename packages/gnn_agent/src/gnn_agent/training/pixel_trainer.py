@@ -100,8 +100,10 @@ def load_eval_states(path: str | os.PathLike) -> np.ndarray:
 def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
     """Windows of the states the image model infers from ``data``'s frames. Frame 0 has no
     velocity of its own (it is frame 1's), so the windows start at frame 1: seq[j] is frame j+1 and
-    the action leading from it to frame j+2 is actions[:, j+2]."""
-    states = infer_states(encoder, data.images, data.actions)
+    the action leading from it to frame j+2 is actions[:, j+2]. The rewards say which steps had an
+    ego contact, which stopped the ego (the env's rule), so the GNN learns from the ego's true
+    stops rather than from those read off the frames, as acting must (docs/pixels.md, "Velocities")."""
+    states = infer_states(encoder, data.images, data.actions, data.contacts() > 0)
     return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
 
 
