@@ -574,3 +574,76 @@ def test_leader_features_find_the_car_ahead_in_the_lane():
     assert (out[1:] == 0).all()  # nobody ahead of car 1; car 2's corridor is empty
     # an absent leader is not one
     assert (leader_features(frame, torch.tensor([[True, False, True]]), 10.0, 10.0)[0] == 0).all()
+
+
+@needs_highway
+def test_the_progress_and_arrival_terms_are_off_by_default_and_change_the_cost_when_on():
+    # progress: creeping at 4.5 m/s earns no speed reward at the intersection (its range is 7-9 m/s),
+    # so the default cost cannot tell it from standing still; the progress term prefers it
+    states = np.zeros((2, 3, 4, 7))
+    states[..., 0, 0] = 1
+    states[0, :, 0, 1:3] = [2.0, 30.0]
+    states[1, :, 0, 1:3] = [2.0, 30.0]
+    states[0, :, 0, 4] = -4.5  # northwards, towards the junction
+    p = np.zeros((2, 3))
+    default = mpc.driving_cost("intersection")(states, p).sum(1)
+    assert default[0] == default[1]
+    on = mpc.driving_cost("intersection", progress_reward=1.0)(states, p).sum(1)
+    assert on[0] < on[1] and on[1] == default[1]
+    # arrival: on the west exit 29 m along it (arrived) against 9 m along it (not yet), both at 9 m/s; a
+    # likely crash after the arrival does not count with the arrival term (the episode ended), and does without
+    states = np.zeros((2, 3, 4, 7))
+    states[..., 0, 0] = 1
+    states[..., 0, 3] = -9.0
+    states[0, :, 0, 1:3] = [-40.0, -2.0]
+    states[1, :, 0, 1:3] = [-20.0, -2.0]
+    assert list(mpc.arrived(states[:, 0], mpc.exit_lanes("intersection"))) == [True, False]
+    p = np.zeros((2, 3))
+    p[:, 2] = 0.9
+    default = mpc.driving_cost("intersection", crash_cost=30)(states, p).sum(1)
+    assert default[0] == default[1] > 0
+    on = mpc.driving_cost("intersection", crash_cost=30, arrival_reward=5.0)(states, p).sum(1)
+    assert on[0] == pytest.approx(-(1.0 + 5.0)) and on[1] == default[1]  # the step's speed reward and the bonus
+
+
+@needs_highway
+def test_the_arrival_rule_is_highway_envs():
+    lanes = mpc.exit_lanes("intersection")
+    env = make_env("intersection")
+    seen = []
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(2)  # FASTER: the ego gets through in most episodes
+            u = env.unwrapped
+            seen.append((bool(mpc.arrived(obs[None], lanes)[0]), bool(u.has_arrived(u.vehicle))))
+            done = terminated or truncated
+    env.close()
+    assert any(b for _, b in seen) and all(a == b for a, b in seen), seen
+
+
+@needs_highway
+def test_compare_passes_the_cost_terms_to_the_planner(monkeypatch, tmp_path):
+    from gnn_agent import cli
+    from gnn_agent.driving import report
+
+    seen, run = {}, report.run
+    monkeypatch.setattr(report, "run", lambda cfg, out, **kw: seen.setdefault("cfg", cfg))
+    assert cli.main(["compare", "--scene", "intersection", "--out", str(tmp_path), "--progress-reward", "0.5",
+                     "--arrival-reward", "5"]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.progress_reward, cfg.arrival_reward) == (0.5, 5.0)
+    assert (report.Settings().progress_reward, report.Settings().arrival_reward) == (0.0, 0.0)
+    states = np.zeros((1, 2, 4, 7))
+    states[..., 0, 0] = 1
+    states[..., 0, 1:4] = [-40.0, -2.0, -4.5]
+    p = np.zeros((1, 2))
+    cem = mpc.CEMConfig(horizon=2, population=8, elites=2, iterations=1)
+    world = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1],
+                                                            absolute_scale=50.0, hidden=8)))
+    plain = report._driver("gnn-mpc", scene("intersection"), world, cem, report.Settings(scene="intersection"))
+    terms = report._driver("gnn-mpc", scene("intersection"), world, cem, cfg)
+    assert terms.planner.cost(states, p).sum() < plain.planner.cost(states, p).sum()
+    with pytest.raises(ValueError, match="--arrival-reward is for --scene intersection"):
+        run(report.Settings(scene="highway", arrival_reward=1.0), tmp_path)

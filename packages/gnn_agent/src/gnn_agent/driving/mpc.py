@@ -10,13 +10,21 @@ collision probabilities: with p_t the probability of a crash in step t and
 where r_t is the env's reward of a crash-free step computed from the predicted ego
 row (highway: speed and right-lane terms, normalized as highway-env does;
 intersection: the speed term) and ``crash_cost`` stands for the episode the crash
-ends (highway-env terminates at a crash). The planner is the package's CEM
+ends (highway-env terminates at a crash). Two optional terms, off by default
+(docs/driving.md section 3.1): ``progress_reward`` adds to r_t the ego's progress
+along its route in the step as a fraction of a step at the scene's top speed (the
+ego follows its route, its meta-actions set only its speed, so the progress is its
+predicted speed times the step); ``arrival_reward`` (intersection) adds a bonus at
+the first predicted step in which the ego has arrived by highway-env's rule (on an
+exit lane, 25 m or more past its start), and counts nothing after it, as the
+episode ends there. The planner is the package's CEM
 (categorical over the meta-actions) through its cost-function interface; nothing
 in the planner is driving-specific.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -49,16 +57,64 @@ def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarra
 
 REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"highway": highway_reward,
                                                           "intersection": intersection_reward}
+#: the ego's top speed of a scene (m/s: the highest target speed of its meta-actions), the unit of progress
+TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
+#: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
+EXIT_DISTANCE = 25.0
 
 
-def driving_cost(name: str, crash_cost: float = 10.0) -> CostFunction:
-    """The planner cost of a scene (module docstring)."""
-    reward = REWARDS[scene(name).name]
+@functools.cache
+def exit_lanes(name: str) -> np.ndarray:
+    """The scene's exit lanes as rows ``[start x, start y, direction x, direction y, length, width]``,
+    read from highway-env's road network (``il*`` to ``o*`` lanes, all straight)."""
+    env = make_env(name)
+    env.reset(seed=0)
+    rows = []
+    for (a, b, _), lane in env.unwrapped.road.network.lanes_dict().items():
+        if a.startswith("il") and b.startswith("o"):
+            start, end = np.asarray(lane.start, float), np.asarray(lane.end, float)
+            rows.append([*start, *((end - start) / lane.length), lane.length, lane.width_at(0)])
+    env.close()
+    if not rows:
+        raise ValueError(f"scene {name!r} has no exit lanes (il* -> o*) to arrive on")
+    return np.asarray(rows)
+
+
+def arrived(states: np.ndarray, lanes: np.ndarray) -> np.ndarray:
+    """Whether the ego (row 0, road coordinates) of states ``(..., n, w)`` has arrived: within an
+    exit lane's width and :data:`EXIT_DISTANCE` to its end along it."""
+    xy = states[..., 0, 1:3][..., None, :] - lanes[:, :2]  # (..., L, 2)
+    along = (xy * lanes[:, 2:4]).sum(-1)
+    across = xy[..., 0] * lanes[:, 3] - xy[..., 1] * lanes[:, 2]
+    inside = (along >= EXIT_DISTANCE) & (along <= lanes[:, 4]) & (np.abs(across) <= lanes[:, 5] / 2)
+    return inside.any(-1)
+
+
+def progress(states: np.ndarray, name: str) -> np.ndarray:
+    """The ego's progress along its route in a step, as a fraction of a step at the scene's top speed."""
+    ego = states[..., 0, :]
+    return np.hypot(ego[..., 3], ego[..., 4]) / TOP_SPEED[scene(name).name]
+
+
+def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0.0,
+                 arrival_reward: float = 0.0) -> CostFunction:
+    """The planner cost of a scene (module docstring); the two optional terms are off at 0."""
+    s = scene(name)
+    reward = REWARDS[s.name]
+    lanes = exit_lanes(s.name) if arrival_reward else None
 
     def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
         p = np.clip(p, 0.0, 1.0)
         alive_before = np.concatenate([np.ones_like(p[:, :1]), np.cumprod(1 - p, axis=1)[:, :-1]], axis=1)
-        return alive_before * (crash_cost * p - (1 - p) * reward(states))
+        r = reward(states)
+        if progress_reward:
+            r = r + progress_reward * progress(states, s.name)
+        if lanes is not None:
+            now = arrived(states, lanes)
+            before = np.concatenate([np.zeros_like(now[:, :1]), np.cumsum(now, axis=1)[:, :-1] > 0], axis=1)
+            r = r + arrival_reward * (now & ~before)
+            alive_before = alive_before * ~before  # the episode ended at the arrival: nothing counts after it
+        return alive_before * (crash_cost * p - (1 - p) * r)
 
     return cost
 
@@ -94,9 +150,9 @@ class MPCDriver:
     vehicles (:func:`~gnn_agent.driving.adapter.align_previous`), the previous one."""
 
     def __init__(self, model, name: str, cem: CEMConfig | None = None, crash_cost: float = 10.0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, progress_reward: float = 0.0, arrival_reward: float = 0.0) -> None:
         self.planner = CEMPlanner(model, cem or CEMConfig(horizon=5, population=64, elites=8, iterations=3),
-                                  seed=seed, cost=driving_cost(name, crash_cost))
+                                  seed=seed, cost=driving_cost(name, crash_cost, progress_reward, arrival_reward))
         self.seed = seed
         self.history = bool(getattr(model, "history", False))
         self.dt = float(getattr(getattr(model, "config", None), "dt", 1.0))

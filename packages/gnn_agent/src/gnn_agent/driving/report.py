@@ -79,6 +79,10 @@ class Settings:
     population: int = option(64, "CEM candidates per iteration", positive_int)
     iterations: int = option(3, "CEM iterations per decision", positive_int)
     crash_cost: float = option(10.0, "planner cost of a crash (the episode it ends)", nonnegative_float)
+    progress_reward: float = option(0.0, "planner reward of the ego's progress along its route, per step at top "
+                                    "speed (0: off)", nonnegative_float)
+    arrival_reward: float = option(0.0, "planner bonus for the ego's arrival, after which nothing counts "
+                                   "(intersection; 0: off)", nonnegative_float)
     methods: str = option(",".join(METHODS), "comma-separated methods (dqn-N, ppo-N: SB3 trained for N steps)",
                           method_names)
     pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
@@ -105,9 +109,10 @@ def _stage(path: Path, key: dict, make, load, save):
     return obj
 
 
-def _driver(method: str, s, world, cem: CEMConfig, crash_cost: float):
+def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
     if method == "gnn-mpc":
-        return MPCDriver(world, s.name, cem, crash_cost=crash_cost)
+        return MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward,
+                         arrival_reward=cfg.arrival_reward)
     return {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
 
 
@@ -137,6 +142,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     s, cfg = scene(settings.scene), settings
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
+    if cfg.arrival_reward and s.name != "intersection":
+        raise ValueError(f"--arrival-reward is for --scene intersection (the scene with exits), not {s.name}")
     require("driving")  # before minutes of recording and training, not at the first row that needs it
     if any(baselines.parse(m, 1) for m in cfg.method_list()):
         require("ppo")
@@ -175,6 +182,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     rows, gif = [], None
     # what GNN-MPC's episodes depend on: the planner's settings and the model file
     mpc_key = {"cem": asdict(cem), "crash_cost": cfg.crash_cost, "model": sha256_file(out / "model.safetensors")}
+    # the optional cost terms only where on, so that the episodes of the default cost keep their keys
+    mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward") if getattr(cfg, k)})
     for method in cfg.method_list():
         key: dict = {"episodes": cfg.episodes}
         env = None
@@ -184,7 +193,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             policy, env = baselines.SB3Driver(sb3), baselines.make_env(s.name)
             key.update(weights=sha256_file(weights))
         else:
-            policy = _driver(method, s, world, cem, cfg.crash_cost)
+            policy = _driver(method, s, world, cem, cfg)
             if method == "gnn-mpc":
                 key.update(mpc_key)
         episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
@@ -202,14 +211,14 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             if method == "gnn-mpc":
                 key.update(mpc_key)
             episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode, timings, lambda m=method: [
-                multi.run_episode([_driver(m, s, world, cem, cfg.crash_cost) for _ in range(2)], EVAL_SEED + i)
+                multi.run_episode([_driver(m, s, world, cem, cfg) for _ in range(2)], EVAL_SEED + i)
                 for i in range(cfg.pair_episodes)])
             row = multi.summarize(method, episodes)
             pair_rows.append(row)
             log(f"pair {method}: crash (either car) {row['pair_crash_rate']:.2f}, both arrived "
                 f"{row['both_arrived_rate']:.2f}, car arrivals {row['car_arrival_rate']:.2f}")
     if "gnn-mpc" in cfg.method_list():
-        policy = MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost)
+        policy = _driver("gnn-mpc", s, world, cem, cfg)
         gif = run_episode(s.name, policy, EVAL_SEED, record=True)
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
     result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "pair_rows": pair_rows,
@@ -262,7 +271,10 @@ def _markdown(result: dict, gif: bool) -> str:
               f"({m['collision_positives']} crashes in {m['collision_samples']} steps).", "",
               "## Policies", "",
               "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters and normalized "
-              "observation) trained for N environment steps; the same seeded episodes as every row.", "",
+              "observation) trained for N environment steps; the same seeded episodes as every row. GNN-MPC: "
+              f"CEM horizon {cfg['horizon']}, {cfg['population']} candidates, {cfg['iterations']} iterations, crash "
+              f"cost {cfg['crash_cost']:g}, progress reward {cfg['progress_reward']:g}, arrival reward "
+              f"{cfg['arrival_reward']:g}.", "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
