@@ -180,43 +180,64 @@ class KinematicModel:
         return np.stack(out, 1), np.stack(probs, 1)
 
 
+def _stopped_car_ahead():
+    """highway-fast-v0 with a stopped car 20 m ahead of the ego in its lane (the middle one)."""
+    env = make_env("highway", vehicles_count=1)
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    road_lane = u.road.network.get_lane(("0", "1", 1))
+    ego.position = road_lane.position(100.0, 0.0)
+    ego.lane_index, ego.lane = ("0", "1", 1), road_lane
+    ego.target_lane_index, ego.heading = ("0", "1", 1), 0.0
+    other = [v for v in u.road.vehicles if v is not ego][0]
+    other.position, other.heading = road_lane.position(120.0, 0.0), 0.0
+    other.speed, other.target_speed = 0.0, 0.0
+    other.lane_index, other.lane = ("0", "1", 1), road_lane
+    return env, u.observation_type.observe()
+
+
+def _crashes_after(action):
+    """Whether the ego of :func:`_stopped_car_ahead` crashes taking ``action`` then IDLE."""
+    env, _ = _stopped_car_ahead()
+    crashed = False
+    for step in range(2):
+        _, _, terminated, _, info = env.step(action if step == 0 else 1)
+        crashed = crashed or info["crashed"]
+        if terminated:
+            break
+    env.close()
+    return crashed
+
+
 @needs_highway
 def test_the_planner_avoids_an_imminent_crash():
     """A stopped car 20 m ahead in the ego's lane (the middle one): IDLE hits it in the true
     simulator, the MPC's action does not."""
-    def scene_env():
-        env = make_env("highway", vehicles_count=1)
-        env.reset(seed=0)
-        u = env.unwrapped
-        ego = u.vehicle
-        road_lane = u.road.network.get_lane(("0", "1", 1))
-        ego.position = road_lane.position(100.0, 0.0)
-        ego.lane_index, ego.lane = ("0", "1", 1), road_lane
-        ego.target_lane_index, ego.heading = ("0", "1", 1), 0.0
-        other = [v for v in u.road.vehicles if v is not ego][0]
-        other.position, other.heading = road_lane.position(120.0, 0.0), 0.0
-        other.speed, other.target_speed = 0.0, 0.0
-        other.lane_index, other.lane = ("0", "1", 1), road_lane
-        return env, u.observation_type.observe()
-
-    def crashes(action):
-        env, _ = scene_env()
-        crashed = False
-        for step in range(2):
-            _, _, terminated, _, info = env.step(action if step == 0 else 1)
-            crashed = crashed or info["crashed"]
-            if terminated:
-                break
-        env.close()
-        return crashed
-
-    assert crashes(1)  # the scene is a crash for IDLE
-    env, obs = scene_env()
+    assert _crashes_after(1)  # the scene is a crash for IDLE
+    env, obs = _stopped_car_ahead()
     env.close()
     driver = mpc.MPCDriver(KinematicModel(), "highway", seed=0)
     action = driver(obs)
     assert action in (0, 2), action
-    assert not crashes(action)
+    assert not _crashes_after(action)
+
+
+@needs_highway
+def test_the_oracle_plans_on_copies_of_the_simulator_and_avoids_the_crash():
+    from gnn_agent.driving.oracle import OracleDriver
+
+    env, obs = _stopped_car_ahead()
+    oracle = OracleDriver("highway", depth=2)
+    oracle.bind(env)
+    before = (env.unwrapped.time, env.unwrapped.vehicle.position.copy())
+    action = oracle(obs)
+    after = (env.unwrapped.time, env.unwrapped.vehicle.position)
+    env.close()
+    assert before[0] == after[0] and np.array_equal(before[1], after[1])  # the episode's own env did not move
+    assert not _crashes_after(action), action
+    with pytest.raises(RuntimeError, match="bind"):
+        OracleDriver("highway")(obs)
 
 
 def test_the_cost_prefers_speed_and_fears_crashes():
@@ -292,6 +313,9 @@ def test_baseline_method_names():
     assert baselines.parse("gnn-mpc", 1) is None
     with pytest.raises(ValueError, match="dqn-STEPS"):
         baselines.parse("dqn-x", 1)
+    from gnn_agent.driving import report
+
+    assert report.method_names("random,oracle") == "random,oracle" and "oracle" not in report.METHODS  # named only
 
 
 @needs_highway

@@ -195,6 +195,8 @@ def run_episode(name: str, policy, seed: int, record: bool = False, env=None) ->
         env = make_env(name, render_mode="rgb_array" if record else None)
     obs, _ = env.reset(seed=seed)
     policy.reset(seed)
+    if hasattr(policy, "bind"):  # a policy that plans on the env itself (driving.oracle)
+        policy.bind(env)
     ep = Episode(0.0, False, False, 0)
     if record:
         ep.frames.append(render(env))

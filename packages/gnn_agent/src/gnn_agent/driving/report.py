@@ -32,6 +32,7 @@ from . import baselines, data, multi, train
 from .adapter import SCENES, scene
 from .model import load_model, save_model
 from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
+from .oracle import OracleDriver
 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
 EVAL_SEED = 10_000
@@ -43,19 +44,22 @@ DEFAULT_OUT = "reports/driving/{scene}"
 #: every method of the comparison; ``dqn`` and ``ppo`` train for ``transitions`` steps, ``dqn-N`` and
 #: ``ppo-N`` for N (driving.baselines)
 METHODS = ("random", "idle", "dqn", "ppo", "gnn-mpc")
+#: methods run only when named: ``oracle``, MPC on copies of the true simulator (driving.oracle)
+EXTRA_METHODS = ("oracle",)
 #: the methods of the two-car episodes
 PAIR_METHODS = ("random", "idle", "gnn-mpc")
 
 
 def method_names(text: str) -> str:
-    """Comma-separated methods: random, idle, gnn-mpc, dqn, ppo, dqn-N, ppo-N."""
+    """Comma-separated methods: random, idle, gnn-mpc, dqn, ppo, dqn-N, ppo-N, oracle."""
     names = [x for x in text.split(",") if x]
     try:
-        bad = [m for m in names if m not in METHODS and baselines.parse(m, 1) is None]
+        bad = [m for m in names if m not in METHODS + EXTRA_METHODS and baselines.parse(m, 1) is None]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     if bad or not names:
-        raise argparse.ArgumentTypeError(f"unknown methods {bad}; choose from {', '.join(METHODS)}, dqn-N, ppo-N")
+        raise argparse.ArgumentTypeError(f"unknown methods {bad}; choose from "
+                                         f"{', '.join(METHODS + EXTRA_METHODS)}, dqn-N, ppo-N")
     return ",".join(names)
 
 
@@ -87,6 +91,8 @@ class Settings:
                           method_names)
     pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
                                 "intersection only) for random, idle, gnn-mpc", nonnegative_int)
+    oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
+                               "plays", positive_int)
     seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)
 
     def method_list(self) -> list[str]:
@@ -113,6 +119,8 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
     if method == "gnn-mpc":
         return MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward,
                          arrival_reward=cfg.arrival_reward)
+    if method == "oracle":
+        return OracleDriver(s.name, depth=cfg.oracle_depth, crash_cost=cfg.crash_cost)
     return {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
 
 
@@ -196,6 +204,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             policy = _driver(method, s, world, cem, cfg)
             if method == "gnn-mpc":
                 key.update(mpc_key)
+            if method == "oracle":
+                key.update(depth=cfg.oracle_depth, crash_cost=cfg.crash_cost)
         episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
             run_episode(s.name, p, EVAL_SEED + i, env=e) for i in range(cfg.episodes)])
         if env is not None:
