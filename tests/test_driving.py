@@ -180,43 +180,64 @@ class KinematicModel:
         return np.stack(out, 1), np.stack(probs, 1)
 
 
+def _stopped_car_ahead():
+    """highway-fast-v0 with a stopped car 20 m ahead of the ego in its lane (the middle one)."""
+    env = make_env("highway", vehicles_count=1)
+    env.reset(seed=0)
+    u = env.unwrapped
+    ego = u.vehicle
+    road_lane = u.road.network.get_lane(("0", "1", 1))
+    ego.position = road_lane.position(100.0, 0.0)
+    ego.lane_index, ego.lane = ("0", "1", 1), road_lane
+    ego.target_lane_index, ego.heading = ("0", "1", 1), 0.0
+    other = [v for v in u.road.vehicles if v is not ego][0]
+    other.position, other.heading = road_lane.position(120.0, 0.0), 0.0
+    other.speed, other.target_speed = 0.0, 0.0
+    other.lane_index, other.lane = ("0", "1", 1), road_lane
+    return env, u.observation_type.observe()
+
+
+def _crashes_after(action):
+    """Whether the ego of :func:`_stopped_car_ahead` crashes taking ``action`` then IDLE."""
+    env, _ = _stopped_car_ahead()
+    crashed = False
+    for step in range(2):
+        _, _, terminated, _, info = env.step(action if step == 0 else 1)
+        crashed = crashed or info["crashed"]
+        if terminated:
+            break
+    env.close()
+    return crashed
+
+
 @needs_highway
 def test_the_planner_avoids_an_imminent_crash():
     """A stopped car 20 m ahead in the ego's lane (the middle one): IDLE hits it in the true
     simulator, the MPC's action does not."""
-    def scene_env():
-        env = make_env("highway", vehicles_count=1)
-        env.reset(seed=0)
-        u = env.unwrapped
-        ego = u.vehicle
-        road_lane = u.road.network.get_lane(("0", "1", 1))
-        ego.position = road_lane.position(100.0, 0.0)
-        ego.lane_index, ego.lane = ("0", "1", 1), road_lane
-        ego.target_lane_index, ego.heading = ("0", "1", 1), 0.0
-        other = [v for v in u.road.vehicles if v is not ego][0]
-        other.position, other.heading = road_lane.position(120.0, 0.0), 0.0
-        other.speed, other.target_speed = 0.0, 0.0
-        other.lane_index, other.lane = ("0", "1", 1), road_lane
-        return env, u.observation_type.observe()
-
-    def crashes(action):
-        env, _ = scene_env()
-        crashed = False
-        for step in range(2):
-            _, _, terminated, _, info = env.step(action if step == 0 else 1)
-            crashed = crashed or info["crashed"]
-            if terminated:
-                break
-        env.close()
-        return crashed
-
-    assert crashes(1)  # the scene is a crash for IDLE
-    env, obs = scene_env()
+    assert _crashes_after(1)  # the scene is a crash for IDLE
+    env, obs = _stopped_car_ahead()
     env.close()
     driver = mpc.MPCDriver(KinematicModel(), "highway", seed=0)
     action = driver(obs)
     assert action in (0, 2), action
-    assert not crashes(action)
+    assert not _crashes_after(action)
+
+
+@needs_highway
+def test_the_oracle_plans_on_copies_of_the_simulator_and_avoids_the_crash():
+    from gnn_agent.driving.oracle import OracleDriver
+
+    env, obs = _stopped_car_ahead()
+    oracle = OracleDriver("highway", depth=2)
+    oracle.bind(env)
+    before = (env.unwrapped.time, env.unwrapped.vehicle.position.copy())
+    action = oracle(obs)
+    after = (env.unwrapped.time, env.unwrapped.vehicle.position)
+    env.close()
+    assert before[0] == after[0] and np.array_equal(before[1], after[1])  # the episode's own env did not move
+    assert not _crashes_after(action), action
+    with pytest.raises(RuntimeError, match="bind"):
+        OracleDriver("highway")(obs)
 
 
 def test_the_cost_prefers_speed_and_fears_crashes():
@@ -292,6 +313,9 @@ def test_baseline_method_names():
     assert baselines.parse("gnn-mpc", 1) is None
     with pytest.raises(ValueError, match="dqn-STEPS"):
         baselines.parse("dqn-x", 1)
+    from gnn_agent.driving import report
+
+    assert report.method_names("random,oracle") == "random,oracle" and "oracle" not in report.METHODS  # named only
 
 
 @needs_highway
@@ -574,3 +598,76 @@ def test_leader_features_find_the_car_ahead_in_the_lane():
     assert (out[1:] == 0).all()  # nobody ahead of car 1; car 2's corridor is empty
     # an absent leader is not one
     assert (leader_features(frame, torch.tensor([[True, False, True]]), 10.0, 10.0)[0] == 0).all()
+
+
+@needs_highway
+def test_the_progress_and_arrival_terms_are_off_by_default_and_change_the_cost_when_on():
+    # progress: creeping at 4.5 m/s earns no speed reward at the intersection (its range is 7-9 m/s),
+    # so the default cost cannot tell it from standing still; the progress term prefers it
+    states = np.zeros((2, 3, 4, 7))
+    states[..., 0, 0] = 1
+    states[0, :, 0, 1:3] = [2.0, 30.0]
+    states[1, :, 0, 1:3] = [2.0, 30.0]
+    states[0, :, 0, 4] = -4.5  # northwards, towards the junction
+    p = np.zeros((2, 3))
+    default = mpc.driving_cost("intersection")(states, p).sum(1)
+    assert default[0] == default[1]
+    on = mpc.driving_cost("intersection", progress_reward=1.0)(states, p).sum(1)
+    assert on[0] < on[1] and on[1] == default[1]
+    # arrival: on the west exit 29 m along it (arrived) against 9 m along it (not yet), both at 9 m/s; a
+    # likely crash after the arrival does not count with the arrival term (the episode ended), and does without
+    states = np.zeros((2, 3, 4, 7))
+    states[..., 0, 0] = 1
+    states[..., 0, 3] = -9.0
+    states[0, :, 0, 1:3] = [-40.0, -2.0]
+    states[1, :, 0, 1:3] = [-20.0, -2.0]
+    assert list(mpc.arrived(states[:, 0], mpc.exit_lanes("intersection"))) == [True, False]
+    p = np.zeros((2, 3))
+    p[:, 2] = 0.9
+    default = mpc.driving_cost("intersection", crash_cost=30)(states, p).sum(1)
+    assert default[0] == default[1] > 0
+    on = mpc.driving_cost("intersection", crash_cost=30, arrival_reward=5.0)(states, p).sum(1)
+    assert on[0] == pytest.approx(-(1.0 + 5.0)) and on[1] == default[1]  # the step's speed reward and the bonus
+
+
+@needs_highway
+def test_the_arrival_rule_is_highway_envs():
+    lanes = mpc.exit_lanes("intersection")
+    env = make_env("intersection")
+    seen = []
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(2)  # FASTER: the ego gets through in most episodes
+            u = env.unwrapped
+            seen.append((bool(mpc.arrived(obs[None], lanes)[0]), bool(u.has_arrived(u.vehicle))))
+            done = terminated or truncated
+    env.close()
+    assert any(b for _, b in seen) and all(a == b for a, b in seen), seen
+
+
+@needs_highway
+def test_compare_passes_the_cost_terms_to_the_planner(monkeypatch, tmp_path):
+    from gnn_agent import cli
+    from gnn_agent.driving import report
+
+    seen, run = {}, report.run
+    monkeypatch.setattr(report, "run", lambda cfg, out, **kw: seen.setdefault("cfg", cfg))
+    assert cli.main(["compare", "--scene", "intersection", "--out", str(tmp_path), "--progress-reward", "0.5",
+                     "--arrival-reward", "5"]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.progress_reward, cfg.arrival_reward) == (0.5, 5.0)
+    assert (report.Settings().progress_reward, report.Settings().arrival_reward) == (0.0, 0.0)
+    states = np.zeros((1, 2, 4, 7))
+    states[..., 0, 0] = 1
+    states[..., 0, 1:4] = [-40.0, -2.0, -4.5]
+    p = np.zeros((1, 2))
+    cem = mpc.CEMConfig(horizon=2, population=8, elites=2, iterations=1)
+    world = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1],
+                                                            absolute_scale=50.0, hidden=8)))
+    plain = report._driver("gnn-mpc", scene("intersection"), world, cem, report.Settings(scene="intersection"))
+    terms = report._driver("gnn-mpc", scene("intersection"), world, cem, cfg)
+    assert terms.planner.cost(states, p).sum() < plain.planner.cost(states, p).sum()
+    with pytest.raises(ValueError, match="--arrival-reward is for --scene intersection"):
+        run(report.Settings(scene="highway", arrival_reward=1.0), tmp_path)
