@@ -51,12 +51,13 @@ class Plan:
     baselines: bool = True
     #: PPO from pixels budgets (env steps; snapshots of one run, as ``ppo``)
     ppo_pixels: tuple[int, ...] = ()
-    #: pixel world model dataset sizes (frames = sequences x MAX_EPISODE_STEPS) and its training
-    #: (the recipe of docs/pixels.md: image-model steps, then GNN epochs x steps on the inferred states)
+    #: pixel world model dataset sizes (frames = sequences x MAX_EPISODE_STEPS) and its training, as
+    #: `make pretrained-pixel` trains the shipped distinct-colour model: image-model steps, then GNN
+    #: epochs x steps on the inferred states
     pixel_frames: tuple[int, ...] = ()
     pixel_perception_steps: int = 500
-    pixel_epochs: int = 4
-    pixel_epoch_steps: int = 250
+    pixel_epochs: int = 20
+    pixel_epoch_steps: int = 1000
 
 
 QUICK = Plan("quick", ppo=(10_000, 30_000), gnn=(10_000, 30_000), episodes=10, gnn_minutes=0.5, gnn_epoch_steps=600,
