@@ -90,10 +90,10 @@ def arrived(states: np.ndarray, lanes: np.ndarray) -> np.ndarray:
     return inside.any(-1)
 
 
-def progress(states: np.ndarray, name: str) -> np.ndarray:
-    """The ego's progress along its route in a step, as a fraction of a step at the scene's top speed."""
+def progress(states: np.ndarray, top_speed: float) -> np.ndarray:
+    """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``."""
     ego = states[..., 0, :]
-    return np.hypot(ego[..., 3], ego[..., 4]) / TOP_SPEED[scene(name).name]
+    return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
 
 
 def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0.0,
@@ -102,13 +102,14 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
     s = scene(name)
     reward = REWARDS[s.name]
     lanes = exit_lanes(s.name) if arrival_reward else None
+    top_speed = TOP_SPEED[s.name]
 
     def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
         p = np.clip(p, 0.0, 1.0)
         alive_before = np.concatenate([np.ones_like(p[:, :1]), np.cumprod(1 - p, axis=1)[:, :-1]], axis=1)
         r = reward(states)
         if progress_reward:
-            r = r + progress_reward * progress(states, s.name)
+            r = r + progress_reward * progress(states, top_speed)
         if lanes is not None:
             now = arrived(states, lanes)
             before = np.concatenate([np.zeros_like(now[:, :1]), np.cumsum(now, axis=1)[:, :-1] > 0], axis=1)

@@ -285,10 +285,12 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     pick = np.argmin(np.abs(cands - flown[None]), axis=0)
     vel = np.take_along_axis(cands, pick[None], axis=0)[0]
     if action is not None:
-        speed = np.linalg.norm(expect[:, 0], axis=-1)
-        short = speed - np.linalg.norm(vel[:, 0], axis=-1) > EGO_SHORTFALL
-        gap = np.linalg.norm(pos[:, 1:] - pos[:, :1], axis=-1).min(-1, initial=np.inf) - 2 * config.radius
-        stopped = (short | (gap < EGO_CONTACT_MARGIN)) & ~keep if contact is None else np.asarray(contact, bool)
+        if contact is None:  # read the contact off the positions
+            short = np.linalg.norm(expect[:, 0], axis=-1) - np.linalg.norm(vel[:, 0], axis=-1) > EGO_SHORTFALL
+            gap = np.linalg.norm(pos[:, 1:] - pos[:, :1], axis=-1).min(-1, initial=np.inf) - 2 * config.radius
+            stopped = (short | (gap < EGO_CONTACT_MARGIN)) & ~keep
+        else:
+            stopped = np.asarray(contact, bool)
         agree = (np.linalg.norm(pos[:, 0] - flown_pos[:, 0], axis=-1) < EGO_AGREE) & ~keep
         vel[:, 0] = np.where(stopped[:, None], 0.0, np.where(agree[:, None], flown[:, 0], vel[:, 0]))
     return vel
