@@ -70,14 +70,16 @@ def test_frames_round_trip_and_keep_absent_rows_zero():
 
 
 @needs_highway
+@pytest.mark.parametrize("intent", [False, True])
 @pytest.mark.parametrize("name", ["highway", "intersection"])
-def test_graph_rows_are_highway_envs_kinematics_rows(name):
+def test_graph_rows_are_highway_envs_kinematics_rows(name, intent):
     s = scene(name)
-    env = make_env(name)
+    env = make_env(name, intent=intent)
     obs, _ = env.reset(seed=3)
+    assert obs.shape == (s.nodes, 9 if intent else 7)
     rng = np.random.default_rng(0)
     for _ in range(4):
-        rows, vehicles = road_rows(env, s.nodes)
+        rows, vehicles = road_rows(env, s.nodes, intent=intent)
         if name == "highway":
             np.testing.assert_allclose(obs, rows, atol=1e-4)  # float32 observation
         # intersection-v0 spawns vehicles after its step's observation: compare with the road's now
@@ -91,6 +93,10 @@ def test_graph_rows_are_highway_envs_kinematics_rows(name):
             np.testing.assert_allclose(g.nodes[i, :2], v.position - vehicles[0].position, atol=1e-3)
             np.testing.assert_allclose(g.nodes[i, 2:4], v.velocity, atol=1e-3)
         np.testing.assert_allclose(g.origin, vehicles[0].position, atol=1e-3)
+        if intent:  # unit directions to the routes' ends: at the intersection every vehicle has a route,
+            # on the highway none has (the columns are zeros there)
+            norms = np.linalg.norm(rows[:present, 7:9], axis=-1)
+            np.testing.assert_allclose(norms, 1.0 if name == "intersection" else 0.0, atol=1e-6)
         obs, _, terminated, truncated, _ = env.step(int(rng.integers(s.actions)))
         if terminated or truncated:
             break
@@ -671,3 +677,27 @@ def test_compare_passes_the_cost_terms_to_the_planner(monkeypatch, tmp_path):
     assert terms.planner.cost(states, p).sum() < plain.planner.cost(states, p).sum()
     with pytest.raises(ValueError, match="--arrival-reward is for --scene intersection"):
         run(report.Settings(scene="highway", arrival_reward=1.0), tmp_path)
+
+
+# ------------------------------------------------------------ intent: the direction to the route's end
+@needs_highway
+def test_a_recording_with_intent_is_the_same_traffic_with_two_more_columns(tmp_path):
+    plain = data.record("intersection", 30, seed=5)
+    w = data.record("intersection", 30, seed=5, intent=True)
+    assert w.intent and not plain.intent and w.meta["intent"] and "intent" not in plain.meta
+    assert w.rows.shape[-1] == 9 and w.prev.shape[-1] == 9
+    np.testing.assert_array_equal(w.rows[..., :7], plain.rows)  # observe_intentions draws no random numbers
+    np.testing.assert_array_equal(w.prev[..., :7], plain.prev)
+    for name in ("actions", "crash", "valid", "step"):
+        np.testing.assert_array_equal(getattr(w, name), getattr(plain, name))
+    present = w.rows[..., 0] > 0.5
+    np.testing.assert_allclose(np.linalg.norm(w.rows[..., 7:9], axis=-1)[present], 1.0, atol=1e-5)
+    data.save(w, tmp_path / "w.npz")
+    back = data.load(tmp_path / "w.npz")
+    assert back.intent and np.array_equal(back.rows, w.rows)
+    # the planner's state from the env's observation is the recording's (the same rows, intent included)
+    env = make_env("intersection", intent=True)
+    obs, _ = env.reset(seed=5)
+    np.testing.assert_allclose(data.kinematics_rows(w.rows[0, 0]), env.unwrapped.observation_type.observe(),
+                               atol=1e-4)
+    env.close()

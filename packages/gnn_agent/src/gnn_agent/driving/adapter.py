@@ -12,6 +12,12 @@ as the model's state; :func:`road_rows` builds the same rows from the road's veh
 (and returns them, so the recorder can follow each vehicle over the next steps), and
 :func:`graph` turns rows into the model's frame: positions relative to the ego,
 absolute velocities and headings, a presence mask and the ego's road position.
+
+Intent (``intent=True``, off by default; docs/driving.md section 2.2): each row also gets
+``cos_d, sin_d``, the unit direction from the vehicle to the end of its planned route
+(zeros for a vehicle with none), as highway-env's own Kinematics observation gives them with
+``observe_intentions=True``: an extra observation (a turn signal, in effect) that the
+default intersection-v0 observation does not give.
 """
 
 from __future__ import annotations
@@ -26,6 +32,13 @@ from ..extras import require
 #: the Kinematics features of a row, in order
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 N_FEATURES = len(FEATURES)
+#: the intent features a row gets with ``intent=True``: the direction to the end of the vehicle's route
+INTENT_FEATURES = ("cos_d", "sin_d")
+
+
+def row_width(intent: bool) -> int:
+    """Columns of a row: the Kinematics features, and the intent features where ``intent``."""
+    return N_FEATURES + (len(INTENT_FEATURES) if intent else 0)
 
 
 @dataclass(frozen=True)
@@ -63,21 +76,23 @@ def scene(name: str | Scene) -> Scene:
     return SCENES[name]
 
 
-def kinematics_config(nodes: int) -> dict[str, Any]:
-    """highway-env's observation config whose rows are the model's states."""
-    return {"type": "Kinematics", "vehicles_count": nodes, "features": list(FEATURES), "absolute": False,
-            "normalize": False, "clip": False, "see_behind": True, "order": "sorted", "observe_intentions": False}
+def kinematics_config(nodes: int, intent: bool = False) -> dict[str, Any]:
+    """highway-env's observation config whose rows are the model's states (with ``intent``, the
+    destination directions too)."""
+    features = list(FEATURES) + (list(INTENT_FEATURES) if intent else [])
+    return {"type": "Kinematics", "vehicles_count": nodes, "features": features, "absolute": False,
+            "normalize": False, "clip": False, "see_behind": True, "order": "sorted", "observe_intentions": intent}
 
 
-def make_env(name: str | Scene, render_mode: str | None = None, **config: Any):
-    """``gym.make`` of the scene with the Kinematics rows as its observation (``config``
-    updates the env's config)."""
+def make_env(name: str | Scene, render_mode: str | None = None, intent: bool = False, **config: Any):
+    """``gym.make`` of the scene with the Kinematics rows as its observation (with ``intent``, the
+    rows' intent columns too; ``config`` updates the env's config)."""
     require("driving")
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the ids)
 
     s = scene(name)
-    full = {"observation": kinematics_config(s.nodes), **dict(s.overrides), **config}
+    full = {"observation": kinematics_config(s.nodes, intent), **dict(s.overrides), **config}
     if render_mode == "rgb_array":  # highway-env draws on a display surface otherwise (black with no display)
         full.setdefault("offscreen_rendering", True)
     return gym.make(s.env_id, config=full, render_mode=render_mode)
@@ -97,24 +112,26 @@ def render(env) -> np.ndarray:
     return frame
 
 
-def vehicle_row(vehicle, origin=None) -> np.ndarray:
-    """One Kinematics row of a vehicle, relative to ``origin`` (a vehicle) in position and velocity."""
-    row = np.array([1.0, *vehicle.position, *vehicle.velocity, *vehicle.direction])
+def vehicle_row(vehicle, origin=None, intent: bool = False) -> np.ndarray:
+    """One Kinematics row of a vehicle, relative to ``origin`` (a vehicle) in position and velocity;
+    with ``intent`` also the direction to the end of its route (not relative: a unit vector)."""
+    row = np.array([1.0, *vehicle.position, *vehicle.velocity, *vehicle.direction,
+                    *(vehicle.destination_direction if intent else ())])
     if origin is not None:
         row[1:5] -= np.array([*origin.position, *origin.velocity])
     return row
 
 
-def road_rows(env, nodes: int, vehicle=None) -> tuple[np.ndarray, list]:
-    """``(rows (nodes, 7), vehicles)``: the state of the scene around ``vehicle`` (default:
+def road_rows(env, nodes: int, vehicle=None, intent: bool = False) -> tuple[np.ndarray, list]:
+    """``(rows (nodes, 7 or 9), vehicles)``: the state of the scene around ``vehicle`` (default:
     the env's ego) read from the road, and the vehicles of its rows (the ego first)."""
     u = env.unwrapped
     ego = vehicle if vehicle is not None else u.vehicle
     near = u.road.close_objects_to(ego, u.PERCEPTION_DISTANCE, count=nodes - 1, see_behind=True, sort=True)
-    rows = np.zeros((nodes, N_FEATURES))
-    rows[0] = vehicle_row(ego)
+    rows = np.zeros((nodes, row_width(intent)))
+    rows[0] = vehicle_row(ego, intent=intent)
     for i, v in enumerate(near, start=1):
-        rows[i] = vehicle_row(v, ego)
+        rows[i] = vehicle_row(v, ego, intent)
     return rows, [ego, *near]
 
 
@@ -140,7 +157,7 @@ def graph(rows: np.ndarray) -> Graph:
 
 
 def absolute_rows(rows: np.ndarray) -> np.ndarray:
-    """Kinematics rows (n, 7), others relative to the ego -> every row in road coordinates."""
+    """Kinematics rows (n, 7 or 9), others relative to the ego -> every row in road coordinates."""
     out = np.array(rows, dtype=np.float64, copy=True)
     present = out[1:, 0] > 0.5
     out[1:, 1:5] += out[:1, 1:5] * present[:, None]
@@ -148,7 +165,7 @@ def absolute_rows(rows: np.ndarray) -> np.ndarray:
 
 
 def align_previous(previous: np.ndarray, rows: np.ndarray, dt: float = 1.0, tolerance: float = 4.0) -> np.ndarray:
-    """The previous observation's rows (n, 7) reordered to the vehicles of ``rows`` (n, 7), the
+    """The previous observation's rows (n, w) reordered to the vehicles of ``rows`` (n, w), the
     observation one step (``dt`` s) later: row i of the result is the previous row of the vehicle
     in row i of ``rows`` (presence 0 where none matches), as the model's history takes it
     (driving.model.with_previous).

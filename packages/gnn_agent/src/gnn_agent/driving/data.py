@@ -16,6 +16,12 @@ that was not, and for every vehicle at an episode's first step), and ``step`` (N
 is t within its episode. The model reads each vehicle's change of velocity and
 heading over that step (docs/driving.md section 2).
 
+Intent (``record(..., intent=True)``, ``meta["intent"]``; docs/driving.md section 2.2): every
+row also has the vehicle's ``cos_d, sin_d`` (:data:`~gnn_agent.driving.adapter.INTENT_FEATURES`),
+so rows are (..., 9) instead of (..., 7). The env's traffic is the same with or without it (the
+observation draws no random numbers), so a seed gives the same episodes either way. A file
+without the ``intent`` key has none (all recordings before it).
+
 Files: one compressed ``.npz`` (``allow_pickle=False``) with those arrays and a
 JSON ``meta`` string (``meta["format"]`` = :data:`FORMAT`), written atomically, as
 billiards-env's datasets. Files of format 1 (no ``prev``) are refused with the
@@ -31,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adapter import N_FEATURES, make_env, road_rows, scene, vehicle_row
+from .adapter import make_env, road_rows, row_width, scene, vehicle_row
 
 HORIZON = 5
 #: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
@@ -40,7 +46,7 @@ FORMAT = 2
 
 @dataclass
 class Windows:
-    rows: np.ndarray  # (N, K+1, n, 7) absolute rows
+    rows: np.ndarray  # (N, K+1, n, 7) absolute rows ((..., 9) with intent)
     actions: np.ndarray  # (N, K) int
     crash: np.ndarray  # (N, K) float
     valid: np.ndarray  # (N, K) bool
@@ -54,6 +60,11 @@ class Windows:
         if self.step is None:
             self.step = np.zeros(len(self.actions), dtype=np.int64)
 
+    @property
+    def intent(self) -> bool:
+        """Whether the rows have the intent columns (``cos_d, sin_d``)."""
+        return bool(self.meta.get("intent", False))
+
     def __len__(self) -> int:
         return len(self.actions)
 
@@ -63,7 +74,8 @@ class Windows:
 
 
 def kinematics_rows(absolute: np.ndarray) -> np.ndarray:
-    """Absolute rows (..., n, 7) -> highway-env's Kinematics rows (others relative to the ego)."""
+    """Absolute rows (..., n, 7 or 9) -> highway-env's Kinematics rows (others relative to the ego;
+    the intent columns, unit directions, are the same in both)."""
     rows = np.array(absolute, dtype=np.float64, copy=True)
     rows[..., 1:, 1:5] -= absolute[..., :1, 1:5]
     rows[..., 1:, :] *= rows[..., 1:, :1] > 0.5
@@ -82,11 +94,13 @@ def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, in
 
 
 def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
-           progress: Callable[[int], None] | None = None) -> Windows:
+           progress: Callable[[int], None] | None = None, intent: bool = False) -> Windows:
     """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` env steps are
-    recorded; one window per step. ``policy(rows, rng) -> action`` overrides the data policy."""
+    recorded; one window per step. ``policy(rows, rng) -> action`` overrides the data policy;
+    ``intent``: rows with the intent columns (module docstring)."""
     s = scene(name)
-    env = make_env(s)
+    env = make_env(s, intent=intent)
+    width = row_width(intent)
     rng = np.random.default_rng(seed)
     out_rows, out_act, out_crash, out_valid, out_prev, out_step = [], [], [], [], [], []
     done_steps, episode = 0, 0
@@ -98,8 +112,8 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
         snaps, tracked, actions, crashes = [], [], [], []
         last, finished = s.idle, False
         while not finished and done_steps < transitions:
-            rows, vehicles = road_rows(env, s.nodes)
-            snaps.append({id(v): vehicle_row(v) for v in u.road.vehicles})
+            rows, vehicles = road_rows(env, s.nodes, intent=intent)
+            snaps.append({id(v): vehicle_row(v, intent=intent) for v in u.road.vehicles})
             tracked.append(vehicles)
             a = act(len(actions), last) if policy is None else int(policy(rows, rng))
             _, _, terminated, truncated, info = env.step(a)
@@ -109,10 +123,10 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
             done_steps += 1
             if progress:
                 progress(1)
-        snaps.append({id(v): vehicle_row(v) for v in u.road.vehicles})
+        snaps.append({id(v): vehicle_row(v, intent=intent) for v in u.road.vehicles})
         steps = len(actions)
         for t in range(steps):
-            win = np.zeros((horizon + 1, s.nodes, N_FEATURES))
+            win = np.zeros((horizon + 1, s.nodes, width))
             for k in range(min(horizon, steps - t) + 1):
                 snap = snaps[t + k]
                 for i, v in enumerate(tracked[t]):
@@ -127,7 +141,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
             out_act.append(a)
             out_crash.append(c)
             out_valid.append(np.arange(horizon) < n_valid)
-            prev = np.zeros((s.nodes, N_FEATURES))
+            prev = np.zeros((s.nodes, width))
             if t > 0:  # the vehicles that the observation of t - 1 showed too, as they were then
                 seen = {id(v) for v in tracked[t - 1]}
                 for i, v in enumerate(tracked[t]):
@@ -139,6 +153,8 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     meta = {"scene": s.name, "env_id": s.env_id, "nodes": s.nodes, "actions": s.actions, "seed": seed,
             "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": "sticky-random"
             if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}
+    if intent:  # only where on: the files without it keep their meta
+        meta["intent"] = True
     return Windows(np.stack(out_rows).astype(np.float32), np.stack(out_act).astype(np.int64),
                    np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta,
                    np.stack(out_prev).astype(np.float32), np.array(out_step, dtype=np.int64))
@@ -166,4 +182,8 @@ def load(path: str | os.PathLike) -> Windows:
                 "(format 2 added each vehicle's previous step, which the model needs); re-record it: "
                 "delete the file and rerun `gnn-agent compare --scene ...`, or call "
                 "gnn_agent.driving.data.record")
-        return Windows(f["rows"], f["actions"], f["crash"], f["valid"], meta, f["prev"], f["step"])
+        w = Windows(f["rows"], f["actions"], f["crash"], f["valid"], meta, f["prev"], f["step"])
+    if w.rows.shape[-1] != row_width(w.intent):
+        raise ValueError(f"{path}: rows of {w.rows.shape[-1]} columns, but its meta says intent={w.intent} "
+                         f"({row_width(w.intent)} columns)")
+    return w
