@@ -701,3 +701,94 @@ def test_a_recording_with_intent_is_the_same_traffic_with_two_more_columns(tmp_p
     np.testing.assert_allclose(data.kinematics_rows(w.rows[0, 0]), env.unwrapped.observation_type.observe(),
                                atol=1e-4)
     env.close()
+
+
+def _turning_windows(n_windows=400, seed=0):
+    """Synthetic highway-like windows whose other vehicles each drift sideways with a constant lateral
+    acceleration of 1 m/s^2 to the side their route lies on (the intent columns say which); at the
+    window's first step they move straight ahead, so one frame does not show the drift."""
+    rng = np.random.default_rng(seed)
+    k, n = data.HORIZON, 4
+    rows = np.zeros((n_windows, k + 1, n, 9))
+    x0 = np.concatenate([np.zeros((n_windows, 1)), rng.uniform(-60, 60, (n_windows, n - 1))], 1)
+    lane = rng.integers(0, 3, (n_windows, n)) * 4.0
+    v0 = rng.uniform(20, 30, (n_windows, n))
+    side = np.concatenate([np.zeros((n_windows, 1)), rng.choice([-1.0, 1.0], (n_windows, n - 1))], 1)
+    angle = side * rng.uniform(0.3, 1.2, side.shape)
+    for t in range(k + 1):
+        rows[:, t, :, 0] = 1
+        rows[:, t, :, 1] = x0 + v0 * t
+        rows[:, t, :, 2] = lane + 0.5 * side * t**2
+        rows[:, t, :, 3] = v0
+        rows[:, t, :, 4] = side * t
+        rows[:, t, :, 5] = 1
+        rows[:, t, :, 7], rows[:, t, :, 8] = np.cos(angle), np.sin(angle)
+    meta = {"scene": "highway", "nodes": n, "horizon": k, "format": data.FORMAT, "intent": True}
+    return data.Windows(rows.astype(np.float32), np.ones((n_windows, k), np.int64),
+                        np.zeros((n_windows, k), np.float32), np.ones((n_windows, k), bool), meta)
+
+
+def test_the_intent_lets_the_gnn_see_a_turn_that_the_rows_do_not_show():
+    """Vehicles drifting to the side of their route: the model with intent predicts them far better
+    than constant velocity and than the default model (which ignores the columns)."""
+    torch.set_num_threads(1)
+    w = _turning_windows()
+    figures = {}
+    for intent in (True, False):
+        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, intent=intent)
+        figures[intent] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None),
+                                         w.subset(np.arange(300, 400)))
+    assert figures[True]["vehicles_1step_ratio"] < 0.3, figures[True]
+    assert figures[True]["vehicles_5step_ratio"] < 0.3, figures[True]
+    assert figures[False]["vehicles_1step_ratio"] > 0.6, figures[False]
+
+
+def test_the_model_reads_intent_carries_it_through_a_rollout_and_records_it(tmp_path):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+    def world(intent):
+        return DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                               absolute_scale=4.0, hidden=16, intent=intent)))
+
+    model, default = world(True), world(False)
+    assert model.intent and not default.intent and DrivingModelConfig("highway", 5, [1], 4.0).intent is False
+    w = _turning_windows(3)
+    rows = data.kinematics_rows(w.rows[:, 0])
+    actions = np.eye(5)[[[1, 3, 0], [1, 1, 1], [4, 2, 1]]]
+    for state in (rows, with_previous(rows, rows)):  # without and with a previous step
+        s, _ = model.rollout(state, actions)
+        assert s.shape == (3, 3, 4, state.shape[-1])
+        for k in range(3):  # the first state's intent at every predicted step
+            np.testing.assert_array_equal(s[:, k, :, 7:9], rows[..., 7:9].astype(np.float32))
+    # changing one vehicle's intent changes that vehicle's prediction
+    turned = rows.copy()
+    turned[:, 1, 7:9] = turned[:, 1, [8, 7]] * [1, -1]
+    a, _ = model.rollout(rows, actions)
+    b, _ = model.rollout(turned, actions)
+    assert np.abs(a[:, 0, 1, 1:3] - b[:, 0, 1, 1:3]).max() > 1e-4
+    # the default model ignores the columns: in training's unroll, another intent gives the same prediction
+    batch = train.to_batch(w, 5)
+    with torch.no_grad():
+        plain = train.unroll(default.net, batch, 2)[0]
+        with_intent = train.unroll(model.net, batch, 2)[0]
+        batch.intent = torch.flip(batch.intent, dims=[-1])
+        assert torch.equal(train.unroll(default.net, batch, 2)[0], plain)
+        assert (train.unroll(model.net, batch, 2)[0] - with_intent).abs().max() > 1e-4
+    # the checkpoint records the flag; a checkpoint from before the flag (no intent key) loads without it
+    save_model(model.net, tmp_path / "m.safetensors")
+    back = load_model(tmp_path / "m.safetensors")
+    assert back.intent
+    np.testing.assert_array_equal(back.rollout(rows, actions)[0], a)
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    save_model(default.net, tmp_path / "d.safetensors")
+    with safe_open(str(tmp_path / "d.safetensors"), framework="pt") as f:
+        meta, tensors = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    config = json.loads(meta["config"])
+    del config["intent"]
+    save_file(tensors, tmp_path / "old.safetensors", metadata={**meta, "config": json.dumps(config)})
+    assert not load_model(tmp_path / "old.safetensors").intent

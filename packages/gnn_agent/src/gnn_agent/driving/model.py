@@ -27,6 +27,14 @@ the model's own prediction of step k. The ego's own node reads none of it unless
 ``ego_history``: trained on sticky random actions, where the last action predicts the
 next, a model whose ego saw its own last step predicted the ego better but planned
 worse (docs/driving.md section 2).
+
+Intent (``intent=True``, off by default; docs/driving.md section 2.2): rows of 9 columns, the
+Kinematics rows and each vehicle's ``cos_d, sin_d`` (the direction to the end of its planned
+route, highway-env's ``observe_intentions``; zeros where a vehicle has none). Each node reads
+that direction in its own heading frame (along and across its heading) and a flag where it exists, as an
+input, not a predicted target: a rollout carries the first state's intent columns unchanged to
+every predicted step (a route does not change within a few steps; the direction to its end turns
+slowly as the vehicle moves, which the model does not follow).
 """
 
 from __future__ import annotations
@@ -50,6 +58,9 @@ EDGE_FEATURES = 10
 #: history node inputs: velocity change (2) and last step's position residual (2) in the vehicle's
 #: heading frame, heading change (1), a flag where the previous row exists (1)
 HISTORY_FEATURES = 6
+#: intent node inputs: the direction to the route's end in the vehicle's heading frame (2), a flag where
+#: the vehicle has a route (1)
+INTENT_FEATURES = 3
 #: leader node inputs: a flag where a vehicle has one, the gap, its inverse, the closing speed
 LEADER_FEATURES = 4
 #: half the width of the corridor ahead in which a vehicle is a leader (m; lanes are 4 m wide)
@@ -58,6 +69,8 @@ FAR_LOGIT = -30.0
 FORMAT = "gnn-agent/driving-gnn/2"
 #: columns of a state row (``[presence, x, y, vx, vy, cos_h, sin_h]``); a state with history has twice as many
 ROW = 7
+#: columns of the intent (``cos_d, sin_d``) after a row's Kinematics columns
+INTENT = 2
 
 
 @dataclass
@@ -80,6 +93,13 @@ class DrivingModelConfig:
     ego_history: bool = False
     #: whether each node also reads the vehicle ahead of it in its lane (IDM's input; :func:`leader_features`)
     leader: bool = False
+    #: whether the rows have the intent columns and the nodes read them (module docstring)
+    intent: bool = False
+
+    @property
+    def row(self) -> int:
+        """Columns of a state's rows (a state with history has twice as many)."""
+        return ROW + (INTENT if self.intent else 0)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -159,6 +179,15 @@ def history_features(frame: torch.Tensor, prev: torch.Tensor, seen: torch.Tensor
     return out * seen[..., None]
 
 
+def intent_features(frame: torch.Tensor, intent: torch.Tensor) -> torch.Tensor:
+    """(B, n, INTENT_FEATURES): each vehicle's route direction ``intent`` (B, n, 2; zeros: no route)
+    in its heading frame (along, across) and a flag where it has one."""
+    c, s = frame[..., 4:5], frame[..., 5:6]
+    dx, dy = intent[..., :1], intent[..., 1:2]
+    has = ((dx**2 + dy**2) > 0.25).to(frame.dtype)
+    return torch.cat([c * dx + s * dy, -s * dx + c * dy, has], dim=-1)
+
+
 def leader_features(frame: torch.Tensor, mask: torch.Tensor, pos_scale: float, vel_scale: float) -> torch.Tensor:
     """(B, n, LEADER_FEATURES): for each vehicle the nearest present vehicle ahead of it within
     ``LEADER_HALF_WIDTH`` of its heading line (the car its IDM follows, where the graph has it):
@@ -192,7 +221,8 @@ class VehicleGNN(nn.Module):
         h = config.hidden
         self.node_in = node_in = (4 + 2 + config.actions + len(config.absolute_axes)
                                   + (HISTORY_FEATURES if config.history else 0)
-                                  + (LEADER_FEATURES if config.leader else 0))
+                                  + (LEADER_FEATURES if config.leader else 0)
+                                  + (INTENT_FEATURES if config.intent else 0))
         self.w_recv = nn.Linear(node_in, h)
         self.w_send = nn.Linear(node_in, h, bias=False)
         self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)
@@ -204,10 +234,11 @@ class VehicleGNN(nn.Module):
     def node_std(self, n: int) -> torch.Tensor:
         return torch.cat([self.delta_std[:1], self.delta_std[1:].expand(n - 1, FRAME)])
 
-    def node_features(self, frame, mask, origin, action, prev=None, prev_mask=None) -> torch.Tensor:
+    def node_features(self, frame, mask, origin, action, prev=None, prev_mask=None, intent=None) -> torch.Tensor:
         """``prev`` (B, n, 6) the same vehicles' previous frame in the coordinates of ``frame`` and
         ``prev_mask`` (B, n) where it exists (both None: no previous step); used when the config
-        has ``history``."""
+        has ``history``. ``intent`` (B, n, 2) the rows' ``cos_d, sin_d``, needed when the config has
+        ``intent``."""
         cfg = self.config
         b, n, _ = frame.shape
         flags = torch.zeros(b, n, 2, dtype=frame.dtype, device=frame.device)
@@ -229,6 +260,10 @@ class VehicleGNN(nn.Module):
             parts.append(hist)
         if cfg.leader:
             parts.append(leader_features(frame, mask, cfg.pos_scale, cfg.vel_scale))
+        if cfg.intent:
+            if intent is None:
+                raise ValueError("this driving model reads intent (cos_d, sin_d): pass the rows' intent columns")
+            parts.append(intent_features(frame, intent))
         x = torch.cat(parts, dim=-1)
         return x * mask[..., None]
 
@@ -250,12 +285,12 @@ class VehicleGNN(nn.Module):
 
     def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
              action: torch.Tensor, prev: torch.Tensor | None = None,
-             prev_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+             prev_mask: torch.Tensor | None = None, intent: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot, optionally the previous
-        frame and its mask (:meth:`node_features`) -> the next frame in the same coordinates (not
-        re-centred on the ego) and log(1 - p_collision) (B,)."""
+        frame and its mask and the intent (:meth:`node_features`) -> the next frame in the same
+        coordinates (not re-centred on the ego) and log(1 - p_collision) (B,)."""
         b, n, _ = frame.shape
-        x = self.node_features(frame, mask, origin, action, prev, prev_mask)
+        x = self.node_features(frame, mask, origin, action, prev, prev_mask, intent)
         e = self.edge_features(frame)
         edge_mask = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=frame.device)
         pre = self.w_recv(x)[:, :, None] + self.w_send(x)[:, None, :] + self.w_edge(e)
@@ -309,7 +344,9 @@ class DrivingWorldModel:
     The vehicles of the first state are followed for the whole horizon (none enter). A model
     with ``history`` also takes states with history, (B, n, 14) (:func:`with_previous`), and
     returns them alike: predicted step k's rows and, aligned, step k - 1's (the first state's
-    rows for k = 0). A (B, n, 7) state is one with no previous step."""
+    rows for k = 0). A (B, n, 7) state is one with no previous step. A model with ``intent``
+    takes rows of 9 columns instead of 7 (states (B, n, 9) or (B, n, 18)) and carries the first
+    state's intent columns to every predicted step."""
 
     any_n = True
 
@@ -327,28 +364,53 @@ class DrivingWorldModel:
         """Whether the model reads the previous step (states of 14 columns, :func:`with_previous`)."""
         return bool(self.net.config.history)
 
+    @property
+    def intent(self) -> bool:
+        """Whether the model reads intent (rows of 9 columns: ``cos_d, sin_d`` after the Kinematics ones)."""
+        return bool(self.net.config.intent)
+
+    def check_width(self, width: int) -> None:
+        """Raise a ValueError that says what is wrong where states of ``width`` columns do not fit the model."""
+        row = self.config.row
+        if width in ((row, 2 * row) if self.history else (row,)):
+            return
+        other = ROW if self.intent else ROW + INTENT
+        if width in (other, 2 * other):
+            raise ValueError(
+                f"this driving model {'reads' if self.intent else 'does not read'} intent (rows of {row} columns), "
+                f"the states have rows of {other}: "
+                + ("make the env and the recordings with intent=True (highway-env's observe_intentions)"
+                   if self.intent else "make the env and the recordings without intent, or use a model trained "
+                   "with it"))
+        widths = (row, 2 * row) if self.history else (row,)
+        raise ValueError(f"states (B, n, {' or '.join(map(str, widths))}) expected, got rows of {width} columns")
+
     @torch.inference_mode()
     def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         states, actions = np.asarray(states), np.asarray(actions)
-        widths = (ROW, 2 * ROW) if self.history else (ROW,)
-        if states.ndim != 3 or states.shape[-1] not in widths or actions.ndim != 3 \
-                or actions.shape[0] != states.shape[0] or actions.shape[2] != self.action_dim:
-            raise ValueError(f"states (B, n, {' or '.join(map(str, widths))}) and actions (B, H, {self.action_dim}) "
-                             f"expected, got {states.shape} and {actions.shape}")
+        row = self.config.row
+        if states.ndim != 3 or actions.ndim != 3 or actions.shape[0] != states.shape[0] \
+                or actions.shape[2] != self.action_dim:
+            raise ValueError(f"states (B, n, {row}) and actions (B, H, {self.action_dim}) expected, got "
+                             f"{states.shape} and {actions.shape}")
+        self.check_width(states.shape[-1])
         rows = torch.as_tensor(states, dtype=torch.float64)
         frame, mask, origin = rows_to_frame(rows[..., :ROW])
+        intent = rows[..., ROW:row].float() if self.intent else None  # carried unchanged through the rollout
         prev, prev_mask = None, None
-        if states.shape[-1] == 2 * ROW:
-            prev, prev_mask = previous_frame(rows[..., ROW:], origin)
+        if states.shape[-1] == 2 * row:
+            prev, prev_mask = previous_frame(rows[..., row:row + ROW], origin)
             prev = prev.float()
         frame, origin = frame.float(), origin.float()
         a = torch.as_tensor(actions, dtype=torch.float32)
         out, probs = [], []
-        last = rows[..., :ROW].float()
+        last = rows[..., :row].float()
         for t in range(a.shape[1]):
-            nxt, log_no = self.net.step(frame, mask, origin, a[:, t], prev, prev_mask)
+            nxt, log_no = self.net.step(frame, mask, origin, a[:, t], prev, prev_mask, intent)
             now = frame_to_rows(nxt, mask, origin)
-            out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * ROW else now)
+            if intent is not None:
+                now = torch.cat([now, intent * mask[..., None]], -1)
+            out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * row else now)
             probs.append(collision_probability(log_no))
             last = now
             # the next step's previous frame: this step's (predicted) state

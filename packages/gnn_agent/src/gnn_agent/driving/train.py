@@ -27,6 +27,8 @@ from .adapter import scene
 from .data import Windows, kinematics_rows
 from .model import (
     FRAME,
+    INTENT,
+    ROW,
     DrivingModelConfig,
     VehicleGNN,
     advance,
@@ -59,6 +61,8 @@ class TrainConfig:
     leader: bool = False
     #: 0: squared errors; > 0: pseudo-Huber of each vehicle's error with this threshold (in residual stds)
     huber: float = 1.0
+    #: whether the network reads each vehicle's intent (the recording's cos_d, sin_d; driving.model)
+    intent: bool = False
 
 
 @dataclass
@@ -71,8 +75,9 @@ class Batch:
     valid: torch.Tensor  # (B, K)
     prev: torch.Tensor  # (B, n, 6) the same vehicles at t - 1, in the window's first frame
     prev_mask: torch.Tensor  # (B, n) where the previous row exists
+    intent: torch.Tensor  # (B, n, 2) the first state's cos_d, sin_d (zeros in a recording without intent)
 
-    FIELDS = ("frame", "mask", "origin", "actions", "crash", "valid", "prev", "prev_mask")
+    FIELDS = ("frame", "mask", "origin", "actions", "crash", "valid", "prev", "prev_mask", "intent")
 
     def __getitem__(self, idx) -> Batch:
         return Batch(*(getattr(self, f)[idx] for f in self.FIELDS))
@@ -90,8 +95,17 @@ def to_batch(w: Windows, actions: int) -> Batch:
     prev_abs = torch.as_tensor(w.prev, dtype=torch.float64)
     prev_mask = prev_abs[..., 0] > 0.5
     prev = torch.cat([(prev_abs[..., 1:3] - origin[:, None]), prev_abs[..., 3:7]], dim=-1) * prev_mask[..., None]
+    first = w.rows[:, 0]
+    intent = first[..., ROW:ROW + INTENT] if w.intent else np.zeros((*first.shape[:-1], INTENT))
     return Batch(frame.float(), mask, origin.float(), onehot, torch.as_tensor(w.crash, dtype=torch.float32),
-                 torch.as_tensor(w.valid), prev.float(), prev_mask)
+                 torch.as_tensor(w.valid), prev.float(), prev_mask, torch.as_tensor(intent, dtype=torch.float32))
+
+
+def check_recording(config: DrivingModelConfig, w: Windows) -> None:
+    """A model that reads intent needs a recording with it (one without intent ignores the columns)."""
+    if config.intent and not w.intent:
+        raise ValueError("this driving model reads intent (cos_d, sin_d) and the recording has none: record with "
+                         "intent=True (`gnn-agent compare --scene ... --intent`, driving.data.record(..., intent=True))")
 
 
 def residual_std(b: Batch, dt: float) -> list[list[float]]:
@@ -117,7 +131,8 @@ def unroll(net: VehicleGNN, b: Batch, k: int) -> tuple[torch.Tensor, torch.Tenso
     offset = torch.zeros_like(origin)
     frames, logs = [], []
     for t in range(k):
-        nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t], prev, prev_mask)
+        nxt, log_no = net.step(frame, mask, origin + offset, b.actions[:, t], prev, prev_mask,
+                               b.intent if net.config.intent else None)  # the first state's, at every step
         frames.append(nxt + torch.cat([offset, torch.zeros_like(nxt[..., 2:])[:, 0]], dim=-1)[:, None] * mask[..., None])
         logs.append(log_no)
         frame, new_origin, prev = advance(frame, nxt, origin + offset, mask)
@@ -148,7 +163,8 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     full = to_batch(windows, s.actions)
     model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
                                    absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
-                                   ego_history=cfg.ego_history, leader=cfg.leader)
+                                   ego_history=cfg.ego_history, leader=cfg.leader, intent=cfg.intent)
+    check_recording(model_cfg, windows)
     model_cfg.delta_std = residual_std(full, model_cfg.dt)
     net = VehicleGNN(model_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -181,6 +197,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
 @torch.no_grad()
 def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
     """Position errors (m) of the GNN and of constant velocity after each k, and the collision AUC."""
+    check_recording(net.config, windows)
     b = to_batch(windows, net.config.actions)
     kmax = min(max(ks), windows.actions.shape[1])
     pred, log_no = unroll(net, b, kmax)
