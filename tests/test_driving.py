@@ -395,19 +395,20 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
 
 # ------------------------------------------------------------ two controlled vehicles
 @needs_highway
-def test_each_controlled_vehicle_sees_its_own_rows():
+@pytest.mark.parametrize("intent", [False, True])
+def test_each_controlled_vehicle_sees_its_own_rows(intent):
     from gnn_agent.driving import multi
 
-    env = multi.make_env()
+    env = multi.make_env(intent=intent)
     obs, _ = env.reset(seed=10_000)
     cars = env.unwrapped.controlled_vehicles
     assert len(obs) == len(cars) == 2 and cars[0] is not cars[1]
     for o, car in zip(obs, cars):
-        rows, vehicles = road_rows(env, 10, car)
+        rows, vehicles = road_rows(env, 10, car, intent=intent)
         np.testing.assert_allclose(o, rows, atol=1e-4)
         assert vehicles[0] is car
     obs, *_ = env.step((1, 1))  # a tuple: one meta-action per car
-    assert len(obs) == 2 and obs[0].shape == (10, 7)
+    assert len(obs) == 2 and obs[0].shape == (10, 9 if intent else 7)
     env.close()
 
 
@@ -792,3 +793,61 @@ def test_the_model_reads_intent_carries_it_through_a_rollout_and_records_it(tmp_
     del config["intent"]
     save_file(tensors, tmp_path / "old.safetensors", metadata={**meta, "config": json.dumps(config)})
     assert not load_model(tmp_path / "old.safetensors").intent
+
+
+def test_an_intent_mismatch_between_model_and_rows_raises():
+    torch.set_num_threads(1)
+
+    def world(intent):
+        return DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                               absolute_scale=4.0, hidden=8, intent=intent)))
+
+    rows9 = data.kinematics_rows(_turning_windows(2).rows[:, 0])
+    rows7 = rows9[..., :7]
+    actions = np.eye(5)[[[1, 1], [1, 1]]]
+    with pytest.raises(ValueError, match="reads intent.*rows of 9.*rows of 7.*intent=True"):
+        world(True).rollout(rows7, actions)
+    with pytest.raises(ValueError, match="does not read intent"):
+        world(False).rollout(rows9, actions)
+    cem = mpc.CEMConfig(horizon=2, population=8, elites=2, iterations=1)
+    driver = mpc.MPCDriver(world(True), "highway", cem)
+    assert driver.intent and not mpc.MPCDriver(world(False), "highway", cem).intent
+    with pytest.raises(ValueError, match="reads intent"):
+        driver(rows7[0])
+    assert driver(rows9[0]) in range(5)
+    with pytest.raises(ValueError, match="does not read intent"):
+        mpc.MPCDriver(world(False), "highway", cem)(rows9[0])
+    # a recording without intent for a model that reads it, in training and in evaluation
+    plain = _accelerating_windows(8)
+    with pytest.raises(ValueError, match="recording has none"):
+        train.train(plain, train.TrainConfig(steps=1, batch=4, hidden=8, intent=True), log=None)
+    with pytest.raises(ValueError, match="recording has none"):
+        train.evaluate(world(True).net, plain)
+    assert train.evaluate(world(False).net, _turning_windows(8))["vehicles_1step_gnn_m"] >= 0  # ignored there
+
+
+@needs_highway
+def test_compare_with_intent_records_trains_and_plans_with_it(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent import cli
+    from gnn_agent.driving import report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    assert report.Settings().intent is False
+    seen = {}
+    monkeypatch.setattr(report, "run", lambda cfg, out, **kw: seen.setdefault("cfg", cfg))
+    assert cli.main(["compare", "--scene", "intersection", "--out", str(tmp_path), "--intent"]) == 0
+    assert seen["cfg"].intent
+    monkeypatch.undo()
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    cfg = report.Settings(scene="intersection", transitions=30, test_transitions=20, train_steps=5, episodes=1,
+                          population=8, iterations=1, methods="gnn-mpc", intent=True, pair_episodes=1)
+    result = report.run(cfg, tmp_path, log=lambda *_: None)
+    assert data.load(tmp_path / "intersection-intent-train.npz").intent
+    assert json.loads((tmp_path / "intersection-intent-test.npz.key.json").read_text())["intent"] is True
+    assert not (tmp_path / "intersection-train.npz").exists()
+    assert load_model(tmp_path / "model.safetensors").intent  # and its episodes observed intent (else: raises)
+    assert result["rows"][0]["episodes"] == 1 and result["pair_rows"][0]["episodes"] == 1
+    assert "Intent on" in (tmp_path / "report.md").read_text()

@@ -148,7 +148,9 @@ class MPCDriver:
 
     For a model with ``history`` (driving.model) the driver keeps the last observation of the
     episode and hands the planner the state with history: the observation and, aligned to its
-    vehicles (:func:`~gnn_agent.driving.adapter.align_previous`), the previous one."""
+    vehicles (:func:`~gnn_agent.driving.adapter.align_previous`), the previous one. For a model with
+    ``intent`` the observation must have the intent columns (an env made with ``intent=True``;
+    :func:`run_episode` makes it so from the driver's ``intent``); a mismatch raises."""
 
     def __init__(self, model, name: str, cem: CEMConfig | None = None, crash_cost: float = 10.0,
                  seed: int = 0, progress_reward: float = 0.0, arrival_reward: float = 0.0) -> None:
@@ -156,6 +158,9 @@ class MPCDriver:
                                   seed=seed, cost=driving_cost(name, crash_cost, progress_reward, arrival_reward))
         self.seed = seed
         self.history = bool(getattr(model, "history", False))
+        #: whether the model reads intent: the env must then observe it (run_episode)
+        self.intent = bool(getattr(model, "intent", False))
+        self._check_width = getattr(model, "check_width", None)
         self.dt = float(getattr(getattr(model, "config", None), "dt", 1.0))
         self.last: np.ndarray | None = None
 
@@ -164,6 +169,8 @@ class MPCDriver:
         from .model import with_previous
 
         obs = np.asarray(obs, dtype=np.float64)
+        if self._check_width is not None:  # the env's observation and the model's rows agree on intent
+            self._check_width(obs.shape[-1])
         if not self.history:
             return obs
         previous = None if self.last is None else align_previous(self.last, obs, self.dt)
@@ -190,10 +197,11 @@ class Episode:
 
 
 def run_episode(name: str, policy, seed: int, record: bool = False, env=None) -> Episode:
-    """One seeded episode (``env.reset(seed=seed)``); ``policy(obs) -> action``."""
+    """One seeded episode (``env.reset(seed=seed)``); ``policy(obs) -> action``. The env made here
+    observes intent where the policy's ``intent`` is True (MPCDriver on a model with intent)."""
     own = env is None
     if own:
-        env = make_env(name, render_mode="rgb_array" if record else None)
+        env = make_env(name, render_mode="rgb_array" if record else None, intent=getattr(policy, "intent", False))
     obs, _ = env.reset(seed=seed)
     policy.reset(seed)
     if hasattr(policy, "bind"):  # a policy that plans on the env itself (driving.oracle)

@@ -27,14 +27,15 @@ ENV_ID = "intersection-multi-agent-v0"
 SCENE = "intersection"
 
 
-def make_env(**config: Any):
-    """``gym.make`` of intersection-multi-agent-v0 with the model's rows for every controlled vehicle."""
+def make_env(intent: bool = False, **config: Any):
+    """``gym.make`` of intersection-multi-agent-v0 with the model's rows for every controlled vehicle
+    (with ``intent``, their intent columns too)."""
     require("driving")
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the ids)
 
     s = scene(SCENE)
-    obs = {"type": "MultiAgentObservation", "observation_config": kinematics_config(s.nodes)}
+    obs = {"type": "MultiAgentObservation", "observation_config": kinematics_config(s.nodes, intent)}
     return gym.make(ENV_ID, config={"observation": obs, **dict(s.overrides), **config})
 
 
@@ -49,10 +50,11 @@ class PairEpisode:
 
 def run_episode(policies, seed: int, env=None) -> PairEpisode:
     """One seeded episode; ``policies[i](obs_i)`` is the meta-action of controlled vehicle i, and
-    ``policies[i].reset(2 * seed + i)`` seeds it."""
+    ``policies[i].reset(2 * seed + i)`` seeds it. The env made here observes intent where the
+    policies read it."""
     own = env is None
     if own:
-        env = make_env()
+        env = make_env(intent=any(getattr(p, "intent", False) for p in policies))
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     cars = list(u.controlled_vehicles)

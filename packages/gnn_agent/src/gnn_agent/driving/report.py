@@ -93,6 +93,9 @@ class Settings:
                                 "intersection only) for random, idle, gnn-mpc", nonnegative_int)
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
+    intent: bool = option(False, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
+                          "the end of its route, cos_d and sin_d: an extra observation the default env does not give) "
+                          "and train the GNN to read it")
     seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)
 
     def method_list(self) -> list[str]:
@@ -168,16 +171,22 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         timings[name] = round(time.perf_counter() - start, 1)
         return value
 
+    # the recordings with intent are other files (the same seeds, two more columns); the keys name it only where on,
+    # so that the recordings and models without it keep theirs
+    tag, on = ("-intent", {"intent": True}) if cfg.intent else ("", {})
     train_w = timed("record_train", lambda: _stage(
-        src / f"{s.name}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT},
-        lambda: data.record(s.name, cfg.transitions, seed=cfg.seed), data.load, data.save))
+        src / f"{s.name}{tag}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT,
+                                           **on},
+        lambda: data.record(s.name, cfg.transitions, seed=cfg.seed, intent=cfg.intent), data.load, data.save))
     test_w = timed("record_test", lambda: _stage(
-        src / f"{s.name}-test.npz", {"transitions": cfg.test_transitions, "seed": TEST_SEED, "format": data.FORMAT},
-        lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED), data.load, data.save))
+        src / f"{s.name}{tag}-test.npz", {"transitions": cfg.test_transitions, "seed": TEST_SEED,
+                                          "format": data.FORMAT, **on},
+        lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED, intent=cfg.intent), data.load, data.save))
     log(f"{s.name}: {len(train_w)} train / {len(test_w)} test windows")
-    tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed)
+    tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent)
+    train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
     model = timed("train", lambda: _stage(
-        out / "model.safetensors", {"train": asdict(tcfg), "transitions": cfg.transitions, "seed": cfg.seed},
+        out / "model.safetensors", {"train": train_key, "transitions": cfg.transitions, "seed": cfg.seed},
         lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
         lambda net, p: save_model(net, p)))
     metrics = timed("metrics", lambda: train.evaluate(model, test_w))
@@ -269,7 +278,9 @@ def _markdown(result: dict, gif: bool) -> str:
     lines = [f"# gnn-agent on {s['env_id']}", "",
              f"{cfg['transitions']} training transitions (sticky random actions), {cfg['train_steps']} training "
              f"steps; {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
-             f"{result['machine']}; {result['seconds']:.0f} s in all.", "",
+             f"{result['machine']}; {result['seconds']:.0f} s in all."
+             + (" Intent on: every row has highway-env's observe_intentions columns (cos_d, sin_d), which the GNN "
+                "reads and GNN-MPC observes; the default env does not show them." if cfg.get("intent") else ""), "",
              "## World model (test recording, seed 100000)", "",
              "| | GNN (m) | constant velocity (m) | ratio |", "|---|---|---|---|"]
     for who in ("vehicles", "ego"):
