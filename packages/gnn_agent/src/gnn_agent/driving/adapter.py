@@ -34,6 +34,9 @@ FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 N_FEATURES = len(FEATURES)
 #: the intent features a row gets with ``intent=True``: the direction to the end of the vehicle's route
 INTENT_FEATURES = ("cos_d", "sin_d")
+#: whether the rows, recordings, model and comparison use intent unless told (docs/driving.md section 2.2:
+#: off on both scenes, an observation the default envs do not give)
+DEFAULT_INTENT = False
 
 
 def row_width(intent: bool) -> int:
@@ -76,7 +79,7 @@ def scene(name: str | Scene) -> Scene:
     return SCENES[name]
 
 
-def kinematics_config(nodes: int, intent: bool = False) -> dict[str, Any]:
+def kinematics_config(nodes: int, intent: bool = DEFAULT_INTENT) -> dict[str, Any]:
     """highway-env's observation config whose rows are the model's states (with ``intent``, the
     destination directions too)."""
     features = list(FEATURES) + (list(INTENT_FEATURES) if intent else [])
@@ -84,7 +87,7 @@ def kinematics_config(nodes: int, intent: bool = False) -> dict[str, Any]:
             "normalize": False, "clip": False, "see_behind": True, "order": "sorted", "observe_intentions": intent}
 
 
-def make_env(name: str | Scene, render_mode: str | None = None, intent: bool = False, **config: Any):
+def make_env(name: str | Scene, render_mode: str | None = None, intent: bool = DEFAULT_INTENT, **config: Any):
     """``gym.make`` of the scene with the Kinematics rows as its observation (with ``intent``, the
     rows' intent columns too; ``config`` updates the env's config)."""
     require("driving")
@@ -112,7 +115,7 @@ def render(env) -> np.ndarray:
     return frame
 
 
-def vehicle_row(vehicle, origin=None, intent: bool = False) -> np.ndarray:
+def vehicle_row(vehicle, origin=None, intent: bool = DEFAULT_INTENT) -> np.ndarray:
     """One Kinematics row of a vehicle, relative to ``origin`` (a vehicle) in position and velocity;
     with ``intent`` also the direction to the end of its route (not relative: a unit vector)."""
     row = np.array([1.0, *vehicle.position, *vehicle.velocity, *vehicle.direction,
@@ -122,7 +125,7 @@ def vehicle_row(vehicle, origin=None, intent: bool = False) -> np.ndarray:
     return row
 
 
-def road_rows(env, nodes: int, vehicle=None, intent: bool = False) -> tuple[np.ndarray, list]:
+def road_rows(env, nodes: int, vehicle=None, intent: bool = DEFAULT_INTENT) -> tuple[np.ndarray, list]:
     """``(rows (nodes, 7 or 9), vehicles)``: the state of the scene around ``vehicle`` (default:
     the env's ego) read from the road, and the vehicles of its rows (the ego first)."""
     u = env.unwrapped

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adapter import make_env, road_rows, row_width, scene, vehicle_row
+from .adapter import DEFAULT_INTENT, make_env, road_rows, row_width, scene, vehicle_row
 
 HORIZON = 5
 #: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
@@ -94,7 +94,7 @@ def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, in
 
 
 def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
-           progress: Callable[[int], None] | None = None, intent: bool = False) -> Windows:
+           progress: Callable[[int], None] | None = None, intent: bool = DEFAULT_INTENT) -> Windows:
     """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` env steps are
     recorded; one window per step. ``policy(rows, rng) -> action`` overrides the data policy;
     ``intent``: rows with the intent columns (module docstring)."""

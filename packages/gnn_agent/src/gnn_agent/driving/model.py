@@ -31,10 +31,10 @@ worse (docs/driving.md section 2).
 Intent (``intent=True``, off by default; docs/driving.md section 2.2): rows of 9 columns, the
 Kinematics rows and each vehicle's ``cos_d, sin_d`` (the direction to the end of its planned
 route, highway-env's ``observe_intentions``; zeros where a vehicle has none). Each node reads
-that direction in its own heading frame (along and across its heading) and a flag where it exists, as an
-input, not a predicted target: a rollout carries the first state's intent columns unchanged to
-every predicted step (a route does not change within a few steps; the direction to its end turns
-slowly as the vehicle moves, which the model does not follow).
+that direction in its own heading frame (along and across its heading) and a flag where it
+exists, as an input, not a predicted target: a rollout carries the first state's intent columns
+unchanged to every predicted step (a route does not change within a few steps; the direction to
+its end turns slowly as the vehicle moves, which the model does not follow).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ from torch import nn
 
 from ..models.gnn import _mlp  # the same layer stack as the billiards GNN
 from ..planning.objective import ActionSpec
+from .adapter import INTENT_FEATURES, N_FEATURES, row_width
 
 #: per node: x, y, vx, vy, cos_h, sin_h (positions relative to the ego)
 FRAME = 6
@@ -60,17 +61,18 @@ EDGE_FEATURES = 10
 HISTORY_FEATURES = 6
 #: intent node inputs: the direction to the route's end in the vehicle's heading frame (2), a flag where
 #: the vehicle has a route (1)
-INTENT_FEATURES = 3
+INTENT_INPUTS = 3
 #: leader node inputs: a flag where a vehicle has one, the gap, its inverse, the closing speed
 LEADER_FEATURES = 4
 #: half the width of the corridor ahead in which a vehicle is a leader (m; lanes are 4 m wide)
 LEADER_HALF_WIDTH = 2.0
 FAR_LOGIT = -30.0
 FORMAT = "gnn-agent/driving-gnn/2"
-#: columns of a state row (``[presence, x, y, vx, vy, cos_h, sin_h]``); a state with history has twice as many
-ROW = 7
-#: columns of the intent (``cos_d, sin_d``) after a row's Kinematics columns
-INTENT = 2
+#: columns of a state row (``[presence, x, y, vx, vy, cos_h, sin_h]``, driving.adapter.FEATURES); a state with
+#: history has twice as many
+ROW = N_FEATURES
+#: columns of the intent (``cos_d, sin_d``, driving.adapter.INTENT_FEATURES) after a row's Kinematics columns
+INTENT = len(INTENT_FEATURES)
 
 
 @dataclass
@@ -93,13 +95,14 @@ class DrivingModelConfig:
     ego_history: bool = False
     #: whether each node also reads the vehicle ahead of it in its lane (IDM's input; :func:`leader_features`)
     leader: bool = False
-    #: whether the rows have the intent columns and the nodes read them (module docstring)
+    #: whether the rows have the intent columns and the nodes read them (module docstring); False, not
+    #: adapter.DEFAULT_INTENT: a checkpoint written before this field has no intent
     intent: bool = False
 
     @property
     def row(self) -> int:
         """Columns of a state's rows (a state with history has twice as many)."""
-        return ROW + (INTENT if self.intent else 0)
+        return row_width(self.intent)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -180,7 +183,7 @@ def history_features(frame: torch.Tensor, prev: torch.Tensor, seen: torch.Tensor
 
 
 def intent_features(frame: torch.Tensor, intent: torch.Tensor) -> torch.Tensor:
-    """(B, n, INTENT_FEATURES): each vehicle's route direction ``intent`` (B, n, 2; zeros: no route)
+    """(B, n, INTENT_INPUTS): each vehicle's route direction ``intent`` (B, n, 2; zeros: no route)
     in its heading frame (along, across) and a flag where it has one."""
     c, s = frame[..., 4:5], frame[..., 5:6]
     dx, dy = intent[..., :1], intent[..., 1:2]
@@ -222,7 +225,7 @@ class VehicleGNN(nn.Module):
         self.node_in = node_in = (4 + 2 + config.actions + len(config.absolute_axes)
                                   + (HISTORY_FEATURES if config.history else 0)
                                   + (LEADER_FEATURES if config.leader else 0)
-                                  + (INTENT_FEATURES if config.intent else 0))
+                                  + (INTENT_INPUTS if config.intent else 0))
         self.w_recv = nn.Linear(node_in, h)
         self.w_send = nn.Linear(node_in, h, bias=False)
         self.w_edge = nn.Linear(EDGE_FEATURES, h, bias=False)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..extras import require
-from .adapter import kinematics_config, scene
+from .adapter import DEFAULT_INTENT, kinematics_config, scene
 from .mpc import mean_ci, wilson
 
 ENV_ID = "intersection-multi-agent-v0"
@@ -27,7 +27,7 @@ ENV_ID = "intersection-multi-agent-v0"
 SCENE = "intersection"
 
 
-def make_env(intent: bool = False, **config: Any):
+def make_env(intent: bool = DEFAULT_INTENT, **config: Any):
     """``gym.make`` of intersection-multi-agent-v0 with the model's rows for every controlled vehicle
     (with ``intent``, their intent columns too)."""
     require("driving")

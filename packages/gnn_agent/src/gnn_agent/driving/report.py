@@ -29,7 +29,7 @@ from ..options import add_options, from_args, nonnegative_float, nonnegative_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
 from . import baselines, data, multi, train
-from .adapter import SCENES, scene
+from .adapter import DEFAULT_INTENT, SCENES, scene
 from .model import load_model, save_model
 from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
 from .oracle import OracleDriver
@@ -93,7 +93,7 @@ class Settings:
                                 "intersection only) for random, idle, gnn-mpc", nonnegative_int)
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
-    intent: bool = option(False, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
+    intent: bool = option(DEFAULT_INTENT, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
                           "the end of its route, cos_d and sin_d: an extra observation the default env does not give) "
                           "and train the GNN to read it")
     seed: int = option(0, "seed of the recordings, the training and the SB3 baselines", nonnegative_int)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..training.metrics import auc
-from .adapter import scene
+from .adapter import DEFAULT_INTENT, scene
 from .data import Windows, kinematics_rows
 from .model import (
     FRAME,
@@ -62,7 +62,7 @@ class TrainConfig:
     #: 0: squared errors; > 0: pseudo-Huber of each vehicle's error with this threshold (in residual stds)
     huber: float = 1.0
     #: whether the network reads each vehicle's intent (the recording's cos_d, sin_d; driving.model)
-    intent: bool = False
+    intent: bool = DEFAULT_INTENT
 
 
 @dataclass
