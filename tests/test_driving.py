@@ -70,14 +70,16 @@ def test_frames_round_trip_and_keep_absent_rows_zero():
 
 
 @needs_highway
+@pytest.mark.parametrize("intent", [False, True])
 @pytest.mark.parametrize("name", ["highway", "intersection"])
-def test_graph_rows_are_highway_envs_kinematics_rows(name):
+def test_graph_rows_are_highway_envs_kinematics_rows(name, intent):
     s = scene(name)
-    env = make_env(name)
+    env = make_env(name, intent=intent)
     obs, _ = env.reset(seed=3)
+    assert obs.shape == (s.nodes, 9 if intent else 7)
     rng = np.random.default_rng(0)
     for _ in range(4):
-        rows, vehicles = road_rows(env, s.nodes)
+        rows, vehicles = road_rows(env, s.nodes, intent=intent)
         if name == "highway":
             np.testing.assert_allclose(obs, rows, atol=1e-4)  # float32 observation
         # intersection-v0 spawns vehicles after its step's observation: compare with the road's now
@@ -91,6 +93,10 @@ def test_graph_rows_are_highway_envs_kinematics_rows(name):
             np.testing.assert_allclose(g.nodes[i, :2], v.position - vehicles[0].position, atol=1e-3)
             np.testing.assert_allclose(g.nodes[i, 2:4], v.velocity, atol=1e-3)
         np.testing.assert_allclose(g.origin, vehicles[0].position, atol=1e-3)
+        if intent:  # unit directions to the routes' ends: at the intersection every vehicle has a route,
+            # on the highway none has (the columns are zeros there)
+            norms = np.linalg.norm(rows[:present, 7:9], axis=-1)
+            np.testing.assert_allclose(norms, 1.0 if name == "intersection" else 0.0, atol=1e-6)
         obs, _, terminated, truncated, _ = env.step(int(rng.integers(s.actions)))
         if terminated or truncated:
             break
@@ -389,19 +395,20 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
 
 # ------------------------------------------------------------ two controlled vehicles
 @needs_highway
-def test_each_controlled_vehicle_sees_its_own_rows():
+@pytest.mark.parametrize("intent", [False, True])
+def test_each_controlled_vehicle_sees_its_own_rows(intent):
     from gnn_agent.driving import multi
 
-    env = multi.make_env()
+    env = multi.make_env(intent=intent)
     obs, _ = env.reset(seed=10_000)
     cars = env.unwrapped.controlled_vehicles
     assert len(obs) == len(cars) == 2 and cars[0] is not cars[1]
     for o, car in zip(obs, cars):
-        rows, vehicles = road_rows(env, 10, car)
+        rows, vehicles = road_rows(env, 10, car, intent=intent)
         np.testing.assert_allclose(o, rows, atol=1e-4)
         assert vehicles[0] is car
     obs, *_ = env.step((1, 1))  # a tuple: one meta-action per car
-    assert len(obs) == 2 and obs[0].shape == (10, 7)
+    assert len(obs) == 2 and obs[0].shape == (10, 9 if intent else 7)
     env.close()
 
 
@@ -671,3 +678,176 @@ def test_compare_passes_the_cost_terms_to_the_planner(monkeypatch, tmp_path):
     assert terms.planner.cost(states, p).sum() < plain.planner.cost(states, p).sum()
     with pytest.raises(ValueError, match="--arrival-reward is for --scene intersection"):
         run(report.Settings(scene="highway", arrival_reward=1.0), tmp_path)
+
+
+# ------------------------------------------------------------ intent: the direction to the route's end
+@needs_highway
+def test_a_recording_with_intent_is_the_same_traffic_with_two_more_columns(tmp_path):
+    plain = data.record("intersection", 30, seed=5)
+    w = data.record("intersection", 30, seed=5, intent=True)
+    assert w.intent and not plain.intent and w.meta["intent"] and "intent" not in plain.meta
+    assert w.rows.shape[-1] == 9 and w.prev.shape[-1] == 9
+    np.testing.assert_array_equal(w.rows[..., :7], plain.rows)  # observe_intentions draws no random numbers
+    np.testing.assert_array_equal(w.prev[..., :7], plain.prev)
+    for name in ("actions", "crash", "valid", "step"):
+        np.testing.assert_array_equal(getattr(w, name), getattr(plain, name))
+    present = w.rows[..., 0] > 0.5
+    np.testing.assert_allclose(np.linalg.norm(w.rows[..., 7:9], axis=-1)[present], 1.0, atol=1e-5)
+    data.save(w, tmp_path / "w.npz")
+    back = data.load(tmp_path / "w.npz")
+    assert back.intent and np.array_equal(back.rows, w.rows)
+    # the planner's state from the env's observation is the recording's (the same rows, intent included)
+    env = make_env("intersection", intent=True)
+    obs, _ = env.reset(seed=5)
+    np.testing.assert_allclose(data.kinematics_rows(w.rows[0, 0]), env.unwrapped.observation_type.observe(),
+                               atol=1e-4)
+    env.close()
+
+
+def _turning_windows(n_windows=400, seed=0):
+    """Synthetic highway-like windows whose other vehicles each drift sideways with a constant lateral
+    acceleration of 1 m/s^2 to the side their route lies on (the intent columns say which); at the
+    window's first step they move straight ahead, so one frame does not show the drift."""
+    rng = np.random.default_rng(seed)
+    k, n = data.HORIZON, 4
+    rows = np.zeros((n_windows, k + 1, n, 9))
+    x0 = np.concatenate([np.zeros((n_windows, 1)), rng.uniform(-60, 60, (n_windows, n - 1))], 1)
+    lane = rng.integers(0, 3, (n_windows, n)) * 4.0
+    v0 = rng.uniform(20, 30, (n_windows, n))
+    side = np.concatenate([np.zeros((n_windows, 1)), rng.choice([-1.0, 1.0], (n_windows, n - 1))], 1)
+    angle = side * rng.uniform(0.3, 1.2, side.shape)
+    for t in range(k + 1):
+        rows[:, t, :, 0] = 1
+        rows[:, t, :, 1] = x0 + v0 * t
+        rows[:, t, :, 2] = lane + 0.5 * side * t**2
+        rows[:, t, :, 3] = v0
+        rows[:, t, :, 4] = side * t
+        rows[:, t, :, 5] = 1
+        rows[:, t, :, 7], rows[:, t, :, 8] = np.cos(angle), np.sin(angle)
+    meta = {"scene": "highway", "nodes": n, "horizon": k, "format": data.FORMAT, "intent": True}
+    return data.Windows(rows.astype(np.float32), np.ones((n_windows, k), np.int64),
+                        np.zeros((n_windows, k), np.float32), np.ones((n_windows, k), bool), meta)
+
+
+def test_the_intent_lets_the_gnn_see_a_turn_that_the_rows_do_not_show():
+    """Vehicles drifting to the side of their route: the model with intent predicts them far better
+    than constant velocity and than the default model (which ignores the columns)."""
+    torch.set_num_threads(1)
+    w = _turning_windows()
+    figures = {}
+    for intent in (True, False):
+        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, intent=intent)
+        figures[intent] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None),
+                                         w.subset(np.arange(300, 400)))
+    assert figures[True]["vehicles_1step_ratio"] < 0.3, figures[True]
+    assert figures[True]["vehicles_5step_ratio"] < 0.3, figures[True]
+    assert figures[False]["vehicles_1step_ratio"] > 0.6, figures[False]
+
+
+def test_the_model_reads_intent_carries_it_through_a_rollout_and_records_it(tmp_path):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+    def world(intent):
+        return DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                               absolute_scale=4.0, hidden=16, intent=intent)))
+
+    model, default = world(True), world(False)
+    assert model.intent and not default.intent and DrivingModelConfig("highway", 5, [1], 4.0).intent is False
+    w = _turning_windows(3)
+    rows = data.kinematics_rows(w.rows[:, 0])
+    actions = np.eye(5)[[[1, 3, 0], [1, 1, 1], [4, 2, 1]]]
+    for state in (rows, with_previous(rows, rows)):  # without and with a previous step
+        s, _ = model.rollout(state, actions)
+        assert s.shape == (3, 3, 4, state.shape[-1])
+        for k in range(3):  # the first state's intent at every predicted step
+            np.testing.assert_array_equal(s[:, k, :, 7:9], rows[..., 7:9].astype(np.float32))
+    # changing one vehicle's intent changes that vehicle's prediction
+    turned = rows.copy()
+    turned[:, 1, 7:9] = turned[:, 1, [8, 7]] * [1, -1]
+    a, _ = model.rollout(rows, actions)
+    b, _ = model.rollout(turned, actions)
+    assert np.abs(a[:, 0, 1, 1:3] - b[:, 0, 1, 1:3]).max() > 1e-4
+    # the default model ignores the columns: in training's unroll, another intent gives the same prediction
+    batch = train.to_batch(w, 5)
+    with torch.no_grad():
+        plain = train.unroll(default.net, batch, 2)[0]
+        with_intent = train.unroll(model.net, batch, 2)[0]
+        batch.intent = torch.flip(batch.intent, dims=[-1])
+        assert torch.equal(train.unroll(default.net, batch, 2)[0], plain)
+        assert (train.unroll(model.net, batch, 2)[0] - with_intent).abs().max() > 1e-4
+    # the checkpoint records the flag; a checkpoint from before the flag (no intent key) loads without it
+    save_model(model.net, tmp_path / "m.safetensors")
+    back = load_model(tmp_path / "m.safetensors")
+    assert back.intent
+    np.testing.assert_array_equal(back.rollout(rows, actions)[0], a)
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    save_model(default.net, tmp_path / "d.safetensors")
+    with safe_open(str(tmp_path / "d.safetensors"), framework="pt") as f:
+        meta, tensors = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    config = json.loads(meta["config"])
+    del config["intent"]
+    save_file(tensors, tmp_path / "old.safetensors", metadata={**meta, "config": json.dumps(config)})
+    assert not load_model(tmp_path / "old.safetensors").intent
+
+
+def test_an_intent_mismatch_between_model_and_rows_raises():
+    torch.set_num_threads(1)
+
+    def world(intent):
+        return DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                               absolute_scale=4.0, hidden=8, intent=intent)))
+
+    rows9 = data.kinematics_rows(_turning_windows(2).rows[:, 0])
+    rows7 = rows9[..., :7]
+    actions = np.eye(5)[[[1, 1], [1, 1]]]
+    with pytest.raises(ValueError, match="reads intent.*rows of 9.*rows of 7.*intent=True"):
+        world(True).rollout(rows7, actions)
+    with pytest.raises(ValueError, match="does not read intent"):
+        world(False).rollout(rows9, actions)
+    cem = mpc.CEMConfig(horizon=2, population=8, elites=2, iterations=1)
+    driver = mpc.MPCDriver(world(True), "highway", cem)
+    assert driver.intent and not mpc.MPCDriver(world(False), "highway", cem).intent
+    with pytest.raises(ValueError, match="reads intent"):
+        driver(rows7[0])
+    assert driver(rows9[0]) in range(5)
+    with pytest.raises(ValueError, match="does not read intent"):
+        mpc.MPCDriver(world(False), "highway", cem)(rows9[0])
+    # a recording without intent for a model that reads it, in training and in evaluation
+    plain = _accelerating_windows(8)
+    with pytest.raises(ValueError, match="recording has none"):
+        train.train(plain, train.TrainConfig(steps=1, batch=4, hidden=8, intent=True), log=None)
+    with pytest.raises(ValueError, match="recording has none"):
+        train.evaluate(world(True).net, plain)
+    assert train.evaluate(world(False).net, _turning_windows(8))["vehicles_1step_gnn_m"] >= 0  # ignored there
+
+
+@needs_highway
+def test_compare_with_intent_records_trains_and_plans_with_it(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent import cli
+    from gnn_agent.driving import report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    assert report.Settings().intent is False
+    seen = {}
+    monkeypatch.setattr(report, "run", lambda cfg, out, **kw: seen.setdefault("cfg", cfg))
+    assert cli.main(["compare", "--scene", "intersection", "--out", str(tmp_path), "--intent"]) == 0
+    assert seen["cfg"].intent
+    monkeypatch.undo()
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    cfg = report.Settings(scene="intersection", transitions=30, test_transitions=20, train_steps=5, episodes=1,
+                          population=8, iterations=1, methods="gnn-mpc", intent=True, pair_episodes=1)
+    result = report.run(cfg, tmp_path, log=lambda *_: None)
+    assert data.load(tmp_path / "intersection-intent-train.npz").intent
+    assert json.loads((tmp_path / "intersection-intent-test.npz.key.json").read_text())["intent"] is True
+    assert not (tmp_path / "intersection-train.npz").exists()
+    assert load_model(tmp_path / "model.safetensors").intent  # and its episodes observed intent (else: raises)
+    assert result["rows"][0]["episodes"] == 1 and result["pair_rows"][0]["episodes"] == 1
+    assert "Intent on" in (tmp_path / "report.md").read_text()
