@@ -17,7 +17,7 @@ from gnn_agent.driving.model import constant_velocity
 
 torch.set_num_threads(1)
 net, w = load_model(sys.argv[1]).net, data.load(sys.argv[2])
-b = train.to_batch(w, net.config.actions)
+b = train.to_batch(w, net.config.actions, net.config.continuous)
 with torch.no_grad():
     pred, _ = train.unroll(net, b, 1)
 cv = constant_velocity(b.frame[:, 0], net.config.dt)

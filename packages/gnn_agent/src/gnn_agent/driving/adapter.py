@@ -44,6 +44,11 @@ def row_width(intent: bool) -> int:
     return N_FEATURES + (len(INTENT_FEATURES) if intent else 0)
 
 
+#: the continuous scene's steering at action 1 (rad): highway-env's default, pi/4, turns the ego by about 4 rad in
+#: one 1 s decision step at 25 m/s (docs/driving.md section 3.3)
+STEERING_RANGE = float(np.pi / 36)
+
+
 @dataclass(frozen=True)
 class Scene:
     """A highway-env scene as the driving code uses it."""
@@ -52,7 +57,8 @@ class Scene:
     env_id: str
     #: nodes of the graph (the ego and up to nodes - 1 vehicles)
     nodes: int
-    #: discrete meta-actions and the index of IDLE
+    #: the ego's action width (discrete: the meta-actions, one-hot; continuous: acceleration and steering)
+    #: and the index of IDLE (continuous: unused, the zero action stands for it, :meth:`idle_action`)
     actions: int
     idle: int
     #: road coordinates the model sees as node features (highway: y, the lane; the road is
@@ -62,12 +68,32 @@ class Scene:
     #: the env's own config keys that the driving code overrides (beside the observation)
     overrides: tuple[tuple[str, Any], ...] = ()
 
+    @property
+    def continuous(self) -> bool:
+        """Whether the env's actions are highway-env's ContinuousAction (read from :attr:`overrides`)."""
+        return dict(self.overrides).get("action", {}).get("type") == "ContinuousAction"
+
+    @property
+    def base(self) -> str:
+        """The scene whose reward and road this one shares (itself, or ``highway`` for ``highway-continuous``)."""
+        return self.name.removesuffix("-continuous")
+
+    def idle_action(self):
+        """The action that keeps the ego as it goes: IDLE, or zeros (no acceleration, no steering)."""
+        return np.zeros(self.actions) if self.continuous else self.idle
+
 
 SCENES = {
     "highway": Scene("highway", "highway-fast-v0", nodes=10, actions=5, idle=1, absolute_axes=(1,),
                      absolute_scale=4.0),
     "intersection": Scene("intersection", "intersection-v0", nodes=10, actions=3, idle=1, absolute_axes=(0, 1),
                           absolute_scale=50.0),
+    # highway-env's ContinuousAction: [acceleration, steering] in [-1, 1], mapped linearly to +-5 m/s^2 and to
+    # +-STEERING_RANGE rad (docs/driving.md section 3.3; highway-env's default steering range is +-pi/4)
+    "highway-continuous": Scene("highway-continuous", "highway-fast-v0", nodes=10, actions=2, idle=-1,
+                                absolute_axes=(1,), absolute_scale=4.0,
+                                overrides=(("action", {"type": "ContinuousAction",
+                                                       "steering_range": [-STEERING_RANGE, STEERING_RANGE]}),)),
 }
 
 

@@ -4,7 +4,8 @@ A window starts at a decision step t of an episode with the vehicles of the stat
 at t (:func:`~gnn_agent.driving.adapter.road_rows`) and follows those same vehicles
 for K steps: ``rows`` (N, K+1, n, 7) in road coordinates (every row absolute, so
 each step's Kinematics rows are one subtraction away, :func:`kinematics_rows`),
-``actions`` (N, K) the ego's meta-actions, ``crash`` (N, K) whether the ego
+``actions`` (N, K) the ego's meta-actions (a continuous scene's: (N, K, 2), acceleration and
+steering in [-1, 1]), ``crash`` (N, K) whether the ego
 crashed during the step, ``valid`` (N, K) whether the step happened (an episode
 ends at a crash or at its time limit). A vehicle that leaves the road (the
 intersection removes those that have exited) has presence 0 from then on.
@@ -47,7 +48,7 @@ FORMAT = 2
 @dataclass
 class Windows:
     rows: np.ndarray  # (N, K+1, n, 7) absolute rows ((..., 9) with intent)
-    actions: np.ndarray  # (N, K) int
+    actions: np.ndarray  # (N, K) int; a continuous scene's (N, K, 2) float [acceleration, steering]
     crash: np.ndarray  # (N, K) float
     valid: np.ndarray  # (N, K) bool
     meta: dict
@@ -82,15 +83,56 @@ def kinematics_rows(absolute: np.ndarray) -> np.ndarray:
     return rows
 
 
-def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, int], int]:
+def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, int, np.ndarray], int]:
     """The data policy: per episode a stickiness q ~ U(0, 1); each step keeps the last action
     with probability q, else draws one uniformly (random actions with runs, as STOVE's)."""
     q = rng.random()
 
-    def act(t: int, last: int) -> int:
+    def act(t: int, last: int, rows: np.ndarray) -> int:
         return last if t > 0 and rng.random() < q else int(rng.integers(n_actions))
 
     return act
+
+
+#: lanes of highway-fast-v0 (centres at y = 0, 4, 8 m) and the target speeds of the continuous data policy (m/s)
+LANES, SPEEDS = 3, (20.0, 30.0)
+
+
+def smooth_random(rng: np.random.Generator, steering_range: float,
+                  lanes: int = LANES) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray]:
+    """The data policy of a continuous scene: ``[acceleration, steering]`` in [-1, 1]^2.
+
+    Uniform actions, even low-pass filtered, leave the road within a few steps (docs/driving.md
+    section 3.3), so each action is a feedback toward a sticky random target (a lane and a speed in
+    :data:`SPEEDS`; each step kept with probability q ~ U(0, 1) per episode, as :func:`sticky_random`)
+    plus low-pass filtered uniform noise: ``n_t = c n_{t-1} + (1 - c) u_t``, u ~ U(-1, 1)^2, with
+    c ~ U(0, 0.9) and an amplitude ~ U(0, 0.5) per episode; the sum is clipped to [-1, 1]. The feedback
+    (1 s steps, highway-env's kinematic bicycle with a 5 m car): the acceleration that reaches the
+    target speed in 2 s, the steering whose yaw rate turns the heading in one step toward the
+    direction that reaches the target lane's centre in 3 s."""
+    q, c, amp = rng.random(), 0.9 * rng.random(), 0.5 * rng.random()
+    state = {"lane": int(rng.integers(lanes)), "speed": rng.uniform(*SPEEDS), "noise": np.zeros(2)}
+
+    def act(t: int, last: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        if t > 0 and rng.random() >= q:
+            state["lane"], state["speed"] = int(rng.integers(lanes)), rng.uniform(*SPEEDS)
+        _, _, y, vx, vy, cos_h, sin_h = rows[0, :7]
+        speed, heading = max(np.hypot(vx, vy), 1.0), np.arctan2(sin_h, cos_h)
+        accel = (state["speed"] - speed) / 2.0 / 5.0  # units of the +-5 m/s^2 range
+        aim = np.arctan2(4.0 * state["lane"] - y, 3.0 * speed)
+        beta = np.arcsin(np.clip((aim - heading) * 2.5 / speed, -1.0, 1.0))  # yaw rate = v sin(beta) / (L / 2)
+        steer = np.arctan(2.0 * np.tan(beta)) / steering_range
+        state["noise"] = c * state["noise"] + (1 - c) * rng.uniform(-1.0, 1.0, 2)
+        return np.clip(np.array([accel, steer]) + amp * state["noise"], -1.0, 1.0)
+
+    return act
+
+
+def data_policy(s, rng: np.random.Generator) -> Callable:
+    """The recorder's policy of a scene: :func:`sticky_random` or, continuous, :func:`smooth_random`."""
+    if s.continuous:
+        return smooth_random(rng, dict(s.overrides)["action"]["steering_range"][1])
+    return sticky_random(s.actions, rng)
 
 
 def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
@@ -108,14 +150,15 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
         env.reset(seed=seed + episode)
         episode += 1
         u = env.unwrapped
-        act = sticky_random(s.actions, rng)
+        act = data_policy(s, rng)
         snaps, tracked, actions, crashes = [], [], [], []
-        last, finished = s.idle, False
+        last, finished = s.idle_action(), False
         while not finished and done_steps < transitions:
             rows, vehicles = road_rows(env, s.nodes, intent=intent)
             snaps.append({id(v): vehicle_row(v, intent=intent) for v in u.road.vehicles})
             tracked.append(vehicles)
-            a = act(len(actions), last) if policy is None else int(policy(rows, rng))
+            a = act(len(actions), last, rows) if policy is None else policy(rows, rng)
+            a = np.asarray(a, dtype=np.float64) if s.continuous else int(a)
             _, _, terminated, truncated, info = env.step(a)
             actions.append(a)
             crashes.append(bool(info["crashed"]))
@@ -133,7 +176,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
                     if id(v) in snap:
                         win[k, i] = snap[id(v)]
             n_valid = min(horizon, steps - t)
-            a = np.full(horizon, s.idle)
+            a = np.stack([s.idle_action()] * horizon)
             a[:n_valid] = actions[t:t + n_valid]
             c = np.zeros(horizon)
             c[:n_valid] = crashes[t:t + n_valid]
@@ -150,12 +193,14 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
             out_prev.append(prev)
             out_step.append(t)
     env.close()
+    default = "smooth-random" if s.continuous else "sticky-random"
     meta = {"scene": s.name, "env_id": s.env_id, "nodes": s.nodes, "actions": s.actions, "seed": seed,
-            "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": "sticky-random"
+            "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": default
             if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}
     if intent:  # only where on: the files without it keep their meta
         meta["intent"] = True
-    return Windows(np.stack(out_rows).astype(np.float32), np.stack(out_act).astype(np.int64),
+    return Windows(np.stack(out_rows).astype(np.float32),
+                   np.stack(out_act).astype(np.float32 if s.continuous else np.int64),
                    np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta,
                    np.stack(out_prev).astype(np.float32), np.array(out_step, dtype=np.int64))
 

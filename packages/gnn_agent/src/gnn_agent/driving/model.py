@@ -98,6 +98,9 @@ class DrivingModelConfig:
     #: whether the rows have the intent columns and the nodes read them (module docstring); False, not
     #: adapter.DEFAULT_INTENT: a checkpoint written before this field has no intent
     intent: bool = False
+    #: whether the ego's action is a continuous vector (highway-env's ContinuousAction: acceleration and
+    #: steering in [-1, 1]) instead of a one-hot meta-action; False: a checkpoint written before this field
+    continuous: bool = False
 
     @property
     def row(self) -> int:
@@ -289,7 +292,7 @@ class VehicleGNN(nn.Module):
     def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
              action: torch.Tensor, prev: torch.Tensor | None = None,
              prev_mask: torch.Tensor | None = None, intent: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot, optionally the previous
+        """frame (B, n, 6), mask (B, n), origin (B, 2), action (B, A) one-hot (continuous: the values), optionally the previous
         frame and its mask and the intent (:meth:`node_features`) -> the next frame in the same
         coordinates (not re-centred on the ego) and log(1 - p_collision) (B,)."""
         b, n, _ = frame.shape
@@ -344,6 +347,8 @@ class DrivingWorldModel:
 
         rollout(states (B, n, 7), actions (B, H, A) one-hot) -> (states (B, H, n, 7), p_collision (B, H))
 
+    (a continuous model, ``config.continuous``: actions (B, H, 2), acceleration and steering in [-1, 1]).
+
     The vehicles of the first state are followed for the whole horizon (none enter). A model
     with ``history`` also takes states with history, (B, n, 14) (:func:`with_previous`), and
     returns them alike: predicted step k's rows and, aligned, step k - 1's (the first state's
@@ -355,7 +360,7 @@ class DrivingWorldModel:
 
     def __init__(self, net: VehicleGNN) -> None:
         self.net = net.eval()
-        self.action_spec = ActionSpec(discrete=True, dim=net.config.actions)
+        self.action_spec = ActionSpec(discrete=not net.config.continuous, dim=net.config.actions)
         self.config = net.config
 
     @property

@@ -70,7 +70,7 @@ class Batch:
     frame: torch.Tensor  # (B, K+1, n, 6) in the window's first frame (positions relative to the first ego)
     mask: torch.Tensor  # (B, K+1, n)
     origin: torch.Tensor  # (B, 2) the first ego's road position
-    actions: torch.Tensor  # (B, K, A) one-hot
+    actions: torch.Tensor  # (B, K, A) one-hot, or a continuous scene's values
     crash: torch.Tensor  # (B, K)
     valid: torch.Tensor  # (B, K)
     prev: torch.Tensor  # (B, n, 6) the same vehicles at t - 1, in the window's first frame
@@ -83,7 +83,7 @@ class Batch:
         return Batch(*(getattr(self, f)[idx] for f in self.FIELDS))
 
 
-def to_batch(w: Windows, actions: int) -> Batch:
+def to_batch(w: Windows, actions: int, continuous: bool = False) -> Batch:
     """Windows -> tensors in each window's first frame (float64 for the subtraction, then float32)."""
     rows = torch.as_tensor(kinematics_rows(w.rows[:, :1]), dtype=torch.float64)
     _, _, origin = rows_to_frame(rows[:, 0])
@@ -91,7 +91,10 @@ def to_batch(w: Windows, actions: int) -> Batch:
     mask = absolute[..., 0] > 0.5
     pos = (absolute[..., 1:3] - origin[:, None, None]) * mask[..., None]
     frame = torch.cat([pos, absolute[..., 3:7] * mask[..., None]], dim=-1)
-    onehot = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
+    if continuous:  # (N, K, 2) [acceleration, steering] as recorded
+        onehot = torch.as_tensor(w.actions, dtype=torch.float32)
+    else:
+        onehot = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
     prev_abs = torch.as_tensor(w.prev, dtype=torch.float64)
     prev_mask = prev_abs[..., 0] > 0.5
     prev = torch.cat([(prev_abs[..., 1:3] - origin[:, None]), prev_abs[..., 3:7]], dim=-1) * prev_mask[..., None]
@@ -160,10 +163,11 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     cfg = cfg or TrainConfig()
     s = scene(windows.meta["scene"])
     torch.manual_seed(cfg.seed)
-    full = to_batch(windows, s.actions)
+    full = to_batch(windows, s.actions, s.continuous)
     model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
                                    absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
-                                   ego_history=cfg.ego_history, leader=cfg.leader, intent=cfg.intent)
+                                   ego_history=cfg.ego_history, leader=cfg.leader, intent=cfg.intent,
+                                   continuous=s.continuous)
     check_recording(model_cfg, windows)
     model_cfg.delta_std = residual_std(full, model_cfg.dt)
     net = VehicleGNN(model_cfg)
@@ -198,7 +202,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
 def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
     """Position errors (m) of the GNN and of constant velocity after each k, and the collision AUC."""
     check_recording(net.config, windows)
-    b = to_batch(windows, net.config.actions)
+    b = to_batch(windows, net.config.actions, net.config.continuous)
     kmax = min(max(ks), windows.actions.shape[1])
     pred, log_no = unroll(net, b, kmax)
     cv = b.frame[:, :1].clone()
