@@ -19,7 +19,9 @@ the first predicted step in which the ego has arrived by highway-env's rule (on 
 exit lane, 25 m or more past its start), and counts nothing after it, as the
 episode ends there. The planner is the package's CEM
 (categorical over the meta-actions) through its cost-function interface; nothing
-in the planner is driving-specific.
+in the planner is driving-specific. A continuous scene (``highway-continuous``) plans
+Gaussian CEM over ``[acceleration, steering]`` in [-1, 1] with the highway's cost (its reward adds
+highway-env's on-road factor, which only a continuous ego can make 0).
 """
 
 from __future__ import annotations
@@ -42,11 +44,14 @@ def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
 
 def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0)) -> np.ndarray:
     """highway-env's normalized reward of a crash-free step from predicted rows (B, H, n, 7):
-    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``."""
+    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``, times
+    whether the ego is on the road (highway-env's ``on_road_reward``: within half a lane, 2 m, of a lane
+    centre; only a continuous ego can leave the road, a meta-action's controller keeps it on a lane)."""
     ego = states[..., 0, :]
     speed = _lmap01(ego[..., 3], *speed_range)  # forward speed: vx on the straight road
     lane = np.clip(np.round(ego[..., 2] / 4.0), 0, lanes - 1) / max(lanes - 1, 1)
-    return (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
+    on_road = (ego[..., 2] >= -2.0) & (ego[..., 2] <= 4.0 * (lanes - 1) + 2.0)
+    return (1.0 + 0.4 * speed + 0.1 * lane) / 1.5 * on_road
 
 
 def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
@@ -100,9 +105,9 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
                  arrival_reward: float = 0.0) -> CostFunction:
     """The planner cost of a scene (module docstring); the two optional terms are off at 0."""
     s = scene(name)
-    reward = REWARDS[s.name]
+    reward = REWARDS[s.base]
     lanes = exit_lanes(s.name) if arrival_reward else None
-    top_speed = TOP_SPEED[s.name]
+    top_speed = TOP_SPEED[s.base]
 
     def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
         p = np.clip(p, 0.0, 1.0)
@@ -122,10 +127,14 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
 
 # ------------------------------------------------------------------ policies
 class RandomDriver:
-    def __init__(self, actions: int, seed: int = 0) -> None:
-        self.actions, self.rng = actions, np.random.default_rng(seed)
+    """Uniform random actions: a meta-action, or with ``continuous`` a vector of ``actions`` values in [-1, 1]."""
 
-    def __call__(self, obs: np.ndarray) -> int:
+    def __init__(self, actions: int, seed: int = 0, continuous: bool = False) -> None:
+        self.actions, self.rng, self.continuous = actions, np.random.default_rng(seed), continuous
+
+    def __call__(self, obs: np.ndarray):
+        if self.continuous:
+            return self.rng.uniform(-1.0, 1.0, self.actions)
         return int(self.rng.integers(self.actions))
 
     def reset(self, seed: int) -> None:
@@ -133,11 +142,11 @@ class RandomDriver:
 
 
 class ConstantDriver:
-    def __init__(self, action: int) -> None:
+    def __init__(self, action) -> None:
         self.action = action
 
-    def __call__(self, obs: np.ndarray) -> int:
-        return self.action
+    def __call__(self, obs: np.ndarray):
+        return np.array(self.action) if isinstance(self.action, np.ndarray) else self.action
 
     def reset(self, seed: int) -> None:
         pass
@@ -177,8 +186,9 @@ class MPCDriver:
         self.last = obs
         return with_previous(obs, previous)
 
-    def __call__(self, obs: np.ndarray) -> int:
-        return int(np.argmax(self.planner.plan(self.state(obs)[None])[0]))
+    def __call__(self, obs: np.ndarray):
+        first = self.planner.plan(self.state(obs)[None])[0]
+        return int(np.argmax(first)) if self.planner.discrete else first  # continuous: the values, within the bound
 
     def reset(self, seed: int) -> None:
         self.planner.reset()

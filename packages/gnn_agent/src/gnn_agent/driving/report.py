@@ -72,7 +72,8 @@ def scene_name(text: str) -> str:
 
 @dataclass
 class Settings:
-    scene: str = option("highway", "driving scene: highway (highway-fast-v0) or intersection (intersection-v0)",
+    scene: str = option("highway", "driving scene: highway (highway-fast-v0), highway-continuous (highway-fast-v0 "
+                        "with ContinuousAction; methods random, idle, gnn-mpc) or intersection (intersection-v0)",
                         scene_name)
     transitions: int = option(10_000, "training transitions recorded for the GNN (and the steps of dqn, ppo)",
                               positive_int)
@@ -124,7 +125,8 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
                          arrival_reward=cfg.arrival_reward)
     if method == "oracle":
         return OracleDriver(s.name, depth=cfg.oracle_depth, crash_cost=cfg.crash_cost)
-    return {"random": lambda: RandomDriver(s.actions), "idle": lambda: ConstantDriver(s.idle)}[method]()
+    return {"random": lambda: RandomDriver(s.actions, continuous=s.continuous),
+            "idle": lambda: ConstantDriver(s.idle_action())}[method]()
 
 
 def _episodes(path: Path, key: dict, cls, timings: dict, make) -> list:
@@ -155,6 +157,11 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
     if cfg.arrival_reward and s.name != "intersection":
         raise ValueError(f"--arrival-reward is for --scene intersection (the scene with exits), not {s.name}")
+    if s.continuous:
+        bad = [m for m in cfg.method_list() if m not in ("random", "idle", "gnn-mpc")]
+        if bad:
+            raise ValueError(f"--scene {s.name} (continuous actions) runs the methods random, idle (the zero action) "
+                             f"and gnn-mpc, not {bad}: pass --methods random,idle,gnn-mpc")
     require("driving")  # before minutes of recording and training, not at the first row that needs it
     if any(baselines.parse(m, 1) for m in cfg.method_list()):
         require("ppo")
@@ -276,7 +283,10 @@ def _plot(rows: list[dict], path: Path, s) -> None:
 def _markdown(result: dict, gif: bool) -> str:
     s, cfg, m = result["scene"], result["settings"], result["metrics"]
     lines = [f"# gnn-agent on {s['env_id']}", "",
-             f"{cfg['transitions']} training transitions (sticky random actions), {cfg['train_steps']} training "
+             f"{cfg['transitions']} training transitions ("
+             + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
+                if scene(s["name"]).continuous else "sticky random actions")
+             + f"), {cfg['train_steps']} training "
              f"steps; {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all."
              + (" Intent on: every row has highway-env's observe_intentions columns (cos_d, sin_d), which the GNN "
