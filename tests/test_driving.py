@@ -160,20 +160,31 @@ def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
 class KinematicModel:
     """A hand-made world model for the planner test: constant velocity, a lane change moves the
     ego 4 m sideways, FASTER / SLOWER change its speed by 5 m/s; a crash when the ego's 5 x 2 m
-    box meets another vehicle's during the step."""
+    box meets another vehicle's during the step. ``continuous``: actions [acceleration, steering],
+    the speed changes by 5 a_0 m/s and the ego moves 3 a_1 m sideways (less than highway-env's
+    ContinuousAction moves it: a plan that clears a car here clears it there)."""
 
-    action_spec = ActionSpec(discrete=True, dim=5)
+    def __init__(self, continuous: bool = False) -> None:
+        self.continuous = continuous
+        self.action_spec = ActionSpec(discrete=not continuous, dim=2 if continuous else 5)
+
+    def effect(self, a):
+        """(B, A) actions of a step -> the ego's speed change and sideways move (B,)."""
+        if self.continuous:
+            return 5.0 * a[:, 0], 3.0 * a[:, 1]
+        a = a.argmax(-1)
+        return np.where(a == 3, 5.0, np.where(a == 4, -5.0, 0.0)), np.where(a == 0, -4.0, np.where(a == 2, 4.0, 0.0))
 
     def rollout(self, states, actions):
         frame, mask, origin = rows_to_frame(torch.as_tensor(states))
         frame, mask, origin = frame.numpy().copy(), mask.numpy(), origin.numpy().copy()
         out, probs = [], []
         for t in range(actions.shape[1]):
-            a = actions[:, t].argmax(-1)
-            frame[:, 0, 2] += np.where(a == 3, 5.0, np.where(a == 4, -5.0, 0.0))
+            dv, dy = self.effect(actions[:, t])
+            frame[:, 0, 2] += dv
             start = frame[..., :2].copy()
             frame[..., :2] += frame[..., 2:4]
-            frame[:, 0, 1] += np.where(a == 0, -4.0, np.where(a == 2, 4.0, 0.0))
+            frame[:, 0, 1] += dy
             hit = np.zeros(len(frame), bool)
             for u in np.linspace(0.1, 1.0, 10):  # swept: a fast car does not jump over a stopped one
                 pos = start + u * (frame[..., :2] - start)
@@ -186,9 +197,9 @@ class KinematicModel:
         return np.stack(out, 1), np.stack(probs, 1)
 
 
-def _stopped_car_ahead():
+def _stopped_car_ahead(name="highway"):
     """highway-fast-v0 with a stopped car 20 m ahead of the ego in its lane (the middle one)."""
-    env = make_env("highway", vehicles_count=1)
+    env = make_env(name, vehicles_count=1)
     env.reset(seed=0)
     u = env.unwrapped
     ego = u.vehicle
@@ -203,12 +214,12 @@ def _stopped_car_ahead():
     return env, u.observation_type.observe()
 
 
-def _crashes_after(action):
-    """Whether the ego of :func:`_stopped_car_ahead` crashes taking ``action`` then IDLE."""
-    env, _ = _stopped_car_ahead()
+def _crashes_after(action, name="highway"):
+    """Whether the ego of :func:`_stopped_car_ahead` crashes taking ``action`` then IDLE (continuous: zeros)."""
+    env, _ = _stopped_car_ahead(name)
     crashed = False
     for step in range(2):
-        _, _, terminated, _, info = env.step(action if step == 0 else 1)
+        _, _, terminated, _, info = env.step(action if step == 0 else scene(name).idle_action())
         crashed = crashed or info["crashed"]
         if terminated:
             break
@@ -851,3 +862,126 @@ def test_compare_with_intent_records_trains_and_plans_with_it(tmp_path, monkeypa
     assert load_model(tmp_path / "model.safetensors").intent  # and its episodes observed intent (else: raises)
     assert result["rows"][0]["episodes"] == 1 and result["pair_rows"][0]["episodes"] == 1
     assert "Intent on" in (tmp_path / "report.md").read_text()
+
+
+# ------------------------------------------------------------------ continuous actions (docs/driving.md section 3.3)
+@needs_highway
+def test_the_continuous_scene_is_highway_envs_continuous_action():
+    from highway_env.envs.common.action import ContinuousAction
+
+    from gnn_agent.driving.adapter import STEERING_RANGE
+
+    s = scene("highway-continuous")
+    assert s.continuous and not scene("highway").continuous and not scene("intersection").continuous
+    assert s.env_id == scene("highway").env_id and s.base == "highway" and s.actions == 2
+    np.testing.assert_array_equal(s.idle_action(), [0.0, 0.0])
+    env = make_env(s)
+    env.reset(seed=0)
+    action_type = env.unwrapped.action_type
+    assert isinstance(action_type, ContinuousAction) and action_type.lateral and action_type.longitudinal
+    assert action_type.steering_range == [-STEERING_RANGE, STEERING_RANGE] and action_type.acceleration_range == (-5, 5)
+    assert env.action_space.shape == (2,) and (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_continuous():
+    if importlib.util.find_spec("highway_env") is None:
+        pytest.skip('highway-env (the driving extra) is not installed: pip install "gnn-agent[driving]"')
+    return data.record("highway-continuous", 120, seed=0)
+
+
+@needs_highway
+def test_the_continuous_recorder_sends_its_actions_in_the_box_to_the_env_unchanged(tiny_continuous, tmp_path):
+    w = tiny_continuous
+    assert w.actions.shape == (len(w), data.HORIZON, 2) and w.actions.dtype == np.float32
+    assert (np.abs(w.actions) <= 1).all() and w.actions[:, 0].std(0).min() > 0.05  # both columns explored
+    assert w.meta["policy"] == "smooth-random" and w.meta["actions"] == 2
+    data.save(w, tmp_path / "w.npz")
+    assert np.array_equal(data.load(tmp_path / "w.npz").actions, w.actions)
+    # replaying the first episode's recorded actions in the env gives the recorded ego: they are what the env got
+    env = make_env("highway-continuous")
+    env.reset(seed=0)
+    first = int(np.flatnonzero(w.step[1:] == 0)[0]) + 1 if (w.step[1:] == 0).any() else len(w)
+    for t in range(first):
+        np.testing.assert_allclose(road_rows(env, 10)[0][0], w.rows[t, 0, 0], atol=1e-4)
+        env.step(w.actions[t, 0])
+        np.testing.assert_array_equal(env.unwrapped.action_type.last_action, w.actions[t, 0])
+    env.close()
+    # the data policy keeps the ego mostly on the road (highway-env's on_road: within 2 m of a lane centre)
+    y = w.rows[:, 0, 0, 2]
+    assert np.mean((y >= -2) & (y <= 10)) > 0.7
+
+
+@needs_highway
+def test_a_continuous_model_trains_and_rolls_out_two_vector_actions(tiny_continuous, tmp_path):
+    net = train.train(tiny_continuous, train.TrainConfig(steps=3, batch=16, hidden=16), log=None)
+    assert net.config.continuous and net.config.actions == 2
+    save_model(net, tmp_path / "m.safetensors")
+    model = load_model(tmp_path / "m.safetensors")
+    assert model.action_spec == ActionSpec(discrete=False, dim=2)
+    states = with_previous(kinematics_rows_of(tiny_continuous, 0))[None].repeat(3, 0)
+    actions = np.zeros((3, 4, 2))
+    actions[1, :, 0], actions[2, :, 1] = 1.0, -1.0  # full throttle; full steering
+    s, p = model.rollout(states, actions)
+    assert s.shape == (3, 4, 10, 14) and p.shape == (3, 4)
+    assert not np.allclose(s[0, :, 0], s[1, :, 0]) and not np.allclose(s[0, :, 0], s[2, :, 0])  # the action matters
+    with pytest.raises(ValueError, match="actions"):
+        model.rollout(states, np.eye(5)[np.zeros((3, 4), int)])  # a one-hot over 5 meta-actions
+    metrics = train.evaluate(net, tiny_continuous)
+    assert np.isfinite(metrics["vehicles_1step_ratio"]) and 0 <= metrics["collision_auc"] <= 1
+
+
+def kinematics_rows_of(w, i):
+    """Window i's first Kinematics rows (the state a policy saw)."""
+    return data.kinematics_rows(w.rows[i, 0])
+
+
+@needs_highway
+def test_continuous_cem_stays_in_the_box_and_steers_around_an_imminent_crash():
+    """The stopped car 20 m ahead on the continuous scene: the zero action hits it, the planner's
+    [acceleration, steering] does not (a toy model that moves the ego less sideways than the env)."""
+    name = "highway-continuous"
+    assert _crashes_after(np.zeros(2), name)
+    env, obs = _stopped_car_ahead(name)
+    env.close()
+    driver = mpc.MPCDriver(KinematicModel(continuous=True), name, seed=0)
+    assert driver.planner.spec == ActionSpec(discrete=False, dim=2, bound=1.0)
+    action = driver(obs)
+    assert action.shape == (2,) and (np.abs(action) <= 1).all()
+    assert abs(action[1]) > 0.5 and not _crashes_after(action, name), action
+    # the random and zero drivers of the comparison act in the same box
+    random = mpc.RandomDriver(2, continuous=True)
+    assert all(a.shape == (2,) and (np.abs(a) <= 1).all() for a in (random(obs) for _ in range(20)))
+
+
+def test_the_continuous_cost_is_the_highways_with_highway_envs_on_road_factor():
+    states = np.zeros((3, 1, 2, 7))
+    states[..., 0, 0], states[..., 0, 3] = 1.0, 25.0
+    states[:, 0, 0, 2] = [8.0, 10.5, -2.5]  # the right lane; off the road right and left
+    r = mpc.highway_reward(states)
+    assert r[0, 0] == pytest.approx((1 + 0.4 * 0.5 + 0.1) / 1.5) and (r[1:] == 0).all()
+    cost = mpc.driving_cost("highway-continuous")
+    np.testing.assert_array_equal(cost(states, np.zeros((3, 1))), mpc.driving_cost("highway")(states, np.zeros((3, 1))))
+
+
+@needs_highway
+def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_path, monkeypatch, capsys):
+    import json
+
+    from gnn_agent import cli
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    out = tmp_path / "cont"
+    argv = ["compare", "--scene", "highway-continuous", "--out", str(out), "--transitions", "40",
+            "--test-transitions", "20", "--train-steps", "3", "--episodes", "2", "--population", "8",
+            "--iterations", "1", "--horizon", "2"]
+    assert cli.main(argv) != 0  # the default methods include DQN and PPO: refused before any recording
+    assert "pass --methods random,idle,gnn-mpc" in capsys.readouterr().err and not out.exists()
+    assert cli.main(argv + ["--methods", "random,idle,gnn-mpc"]) == 0
+    result = json.loads((out / "rows.json").read_text())
+    assert [r["method"] for r in result["rows"]] == ["random", "idle", "gnn-mpc"]
+    assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
+    assert "continuous [acceleration, steering]" in (out / "report.md").read_text()
+    assert data.load(out / "highway-continuous-train.npz").actions.shape[-1] == 2
