@@ -42,16 +42,19 @@ def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
     return np.clip((x - low) / (high - low), 0.0, 1.0)
 
 
-def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0)) -> np.ndarray:
+def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0), on_road: bool = False) -> np.ndarray:
     """highway-env's normalized reward of a crash-free step from predicted rows (B, H, n, 7):
-    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``, times
-    whether the ego is on the road (highway-env's ``on_road_reward``: within half a lane, 2 m, of a lane
-    centre; only a continuous ego can leave the road, a meta-action's controller keeps it on a lane)."""
+    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``; with
+    ``on_road``, times whether the ego is on the road (highway-env's ``on_road_reward``: within half a
+    lane, 2 m, of a lane centre). Only a continuous ego can leave the road (a meta-action's controller
+    keeps it on a lane), so the discrete scene's cost leaves the factor out and stays as it was measured."""
     ego = states[..., 0, :]
     speed = _lmap01(ego[..., 3], *speed_range)  # forward speed: vx on the straight road
     lane = np.clip(np.round(ego[..., 2] / 4.0), 0, lanes - 1) / max(lanes - 1, 1)
-    on_road = (ego[..., 2] >= -2.0) & (ego[..., 2] <= 4.0 * (lanes - 1) + 2.0)
-    return (1.0 + 0.4 * speed + 0.1 * lane) / 1.5 * on_road
+    reward = (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
+    if on_road:
+        reward = reward * ((ego[..., 2] >= -2.0) & (ego[..., 2] <= 4.0 * (lanes - 1) + 2.0))
+    return reward
 
 
 def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
@@ -60,8 +63,9 @@ def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarra
     return _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
 
 
-REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"highway": highway_reward,
-                                                          "intersection": intersection_reward}
+REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "highway": highway_reward, "intersection": intersection_reward,
+    "highway-continuous": functools.partial(highway_reward, on_road=True)}
 #: the ego's top speed of a scene (m/s: the highest target speed of its meta-actions), the unit of progress
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
@@ -105,7 +109,7 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
                  arrival_reward: float = 0.0) -> CostFunction:
     """The planner cost of a scene (module docstring); the two optional terms are off at 0."""
     s = scene(name)
-    reward = REWARDS[s.base]
+    reward = REWARDS[s.name]
     lanes = exit_lanes(s.name) if arrival_reward else None
     top_speed = TOP_SPEED[s.base]
 
