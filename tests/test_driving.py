@@ -114,11 +114,16 @@ def test_presence_mask_when_fewer_vehicles_than_nodes():
     env.close()
 
 
-@pytest.fixture(scope="module")
-def tiny():
+def _recording(name: str, transitions: int):
+    """A small seeded recording of ``name`` (skips where the driving extra is not installed)."""
     if importlib.util.find_spec("highway_env") is None:
         pytest.skip('highway-env (the driving extra) is not installed: pip install "gnn-agent[driving]"')
-    return data.record("highway", 240, seed=0)
+    return data.record(name, transitions, seed=0)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return _recording("highway", 240)
 
 
 @needs_highway
@@ -886,9 +891,7 @@ def test_the_continuous_scene_is_highway_envs_continuous_action():
 
 @pytest.fixture(scope="module")
 def tiny_continuous():
-    if importlib.util.find_spec("highway_env") is None:
-        pytest.skip('highway-env (the driving extra) is not installed: pip install "gnn-agent[driving]"')
-    return data.record("highway-continuous", 120, seed=0)
+    return _recording("highway-continuous", 120)
 
 
 @needs_highway
