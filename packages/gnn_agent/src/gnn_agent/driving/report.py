@@ -267,7 +267,7 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     names = [r["method"] for r in rows]
     x = np.arange(len(rows))
     axes[0].bar(x, [r["return"] for r in rows], yerr=[r["return_ci"] for r in rows], capsize=4, color="tab:blue")
-    axes[0].set_title(f"{s.env_id}: return (95% CI)")
+    axes[0].set_title(f"{s.env_id}{', continuous actions' if s.continuous else ''}: return (95% CI)")
     rate = np.array([r["crash_rate"] for r in rows])
     lo, hi = np.array([r["crash_ci"] for r in rows]).T
     axes[1].bar(x, rate, yerr=[rate - lo, hi - rate], capsize=4, color="tab:red")
@@ -282,7 +282,7 @@ def _plot(rows: list[dict], path: Path, s) -> None:
 
 def _markdown(result: dict, gif: bool) -> str:
     s, cfg, m = result["scene"], result["settings"], result["metrics"]
-    lines = [f"# gnn-agent on {s['env_id']}", "",
+    lines = [f"# gnn-agent on {s['env_id']}" + (" with continuous actions" if scene(s["name"]).continuous else ""), "",
              f"{cfg['transitions']} training transitions ("
              + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
                 if scene(s["name"]).continuous else "sticky random actions")
