@@ -485,16 +485,22 @@ def _accelerating_windows(n_windows=400, seed=0):
                         rows[:, 0].astype(np.float32), np.ones(n_windows, np.int64))
 
 
+def _trained_with_and_without(w, option: str) -> dict[bool, dict]:
+    """The world-model figures on windows 300..399 of ``w`` of a small model trained on the first 300,
+    with the config flag ``option`` on (key True) and off (False)."""
+    torch.set_num_threads(1)
+    figures = {}
+    for on in (True, False):
+        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, **{option: on})
+        figures[on] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None), w.subset(np.arange(300, 400)))
+    return figures
+
+
 def test_the_history_lets_the_gnn_see_acceleration_that_one_frame_hides():
     """Other vehicles with hidden constant accelerations: the model with history predicts them far
     better than constant velocity and than the same model without history (which cannot)."""
-    torch.set_num_threads(1)
     w = _accelerating_windows()
-    figures = {}
-    for history in (True, False):
-        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, history=history)
-        figures[history] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None),
-                                          w.subset(np.arange(300, 400)))
+    figures = _trained_with_and_without(w, "history")
     assert figures[True]["vehicles_1step_ratio"] < 0.3, figures[True]
     assert figures[True]["vehicles_5step_ratio"] < 0.3, figures[True]
     assert figures[False]["vehicles_1step_ratio"] > 0.6, figures[False]
@@ -748,13 +754,7 @@ def _turning_windows(n_windows=400, seed=0):
 def test_the_intent_lets_the_gnn_see_a_turn_that_the_rows_do_not_show():
     """Vehicles drifting to the side of their route: the model with intent predicts them far better
     than constant velocity and than the default model (which ignores the columns)."""
-    torch.set_num_threads(1)
-    w = _turning_windows()
-    figures = {}
-    for intent in (True, False):
-        cfg = train.TrainConfig(steps=300, batch=64, hidden=32, unroll=2, intent=intent)
-        figures[intent] = train.evaluate(train.train(w.subset(np.arange(300)), cfg, log=None),
-                                         w.subset(np.arange(300, 400)))
+    figures = _trained_with_and_without(_turning_windows(), "intent")
     assert figures[True]["vehicles_1step_ratio"] < 0.3, figures[True]
     assert figures[True]["vehicles_5step_ratio"] < 0.3, figures[True]
     assert figures[False]["vehicles_1step_ratio"] > 0.6, figures[False]
