@@ -380,7 +380,8 @@ class DrivingWorldModel:
     def check_width(self, width: int) -> None:
         """Raise a ValueError that says what is wrong where states of ``width`` columns do not fit the model."""
         row = self.config.row
-        if width in ((row, 2 * row) if self.history else (row,)):
+        widths = (row, 2 * row) if self.history else (row,)
+        if width in widths:
             return
         other = ROW if self.intent else ROW + INTENT
         if width in (other, 2 * other):
@@ -390,7 +391,6 @@ class DrivingWorldModel:
                 + ("make the env and the recordings with intent=True (highway-env's observe_intentions)"
                    if self.intent else "make the env and the recordings without intent, or use a model trained "
                    "with it"))
-        widths = (row, 2 * row) if self.history else (row,)
         raise ValueError(f"states (B, n, {' or '.join(map(str, widths))}) expected, got rows of {width} columns")
 
     @torch.inference_mode()
