@@ -312,13 +312,23 @@ def _tiny_data(tmp_path):
     return tmp_path
 
 
-def _train_tiny(data, out, gifs=0):
+def _train_tiny(data, out, gifs=0, device="cpu"):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
     cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4)
-    dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1)
+    dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1, device=device)
     return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, log=lambda s: None)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (--device cuda)")
+def test_pixel_training_on_cuda_trains_both_stages_there_and_matches_the_cpu(tmp_path):
+    data = _tiny_data(tmp_path / "data")
+    cpu, gpu = _train_tiny(data, tmp_path / "cpu"), _train_tiny(data, tmp_path / "cuda", device="cuda")
+    for key in ("test_recon", "loss"):  # the image model's rows: the same batches, float rounding apart
+        assert float(gpu["perception"][key]) == pytest.approx(float(cpu["perception"][key]), rel=1e-3)
+    weights = _weights(tmp_path / "cuda")  # saved from the CPU: the model loads where there is no GPU
+    assert all(w.device.type == "cpu" and torch.isfinite(w).all() for w in weights)
 
 
 def test_pixel_training_writes_curves_and_real_reconstructed_rollout_gifs(tmp_path):

@@ -162,7 +162,7 @@ def evaluate_perception(encoder: SlotEncoder, test: FrameData, test_states: np.n
     k = min(sequences, test.images.shape[0])
     frames = test.images[:k, :: max(1, test.images.shape[1] // 10)].reshape(-1, *test.images.shape[2:])
     _, recon = encoder(torch.as_tensor(frames))
-    out = {"test_recon": float(reconstruction_loss(recon, encoder.to_float(torch.as_tensor(frames))))}
+    out = {"test_recon": float(reconstruction_loss(recon, encoder.to_float(torch.as_tensor(frames)).to(recon)))}
     if test_states is not None:
         out.update(perception_metrics(infer_states(encoder, test.images[:k], test.actions[:k]), test_states[:k]))
     return out
@@ -170,8 +170,10 @@ def evaluate_perception(encoder: SlotEncoder, test: FrameData, test_states: np.n
 
 def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelConfig, *,
                      test_states: np.ndarray | None = None, resume: bool = False, threads: int | None = None,
-                     seed: int = 0, log: Callable[[str], None] = print) -> SlotEncoder:
-    """Stage 1: the image model on ``train``'s frames by reconstruction; evaluation rows on ``test``."""
+                     seed: int = 0, device: str = "cpu", log: Callable[[str], None] = print) -> SlotEncoder:
+    """Stage 1: the image model on ``train``'s frames by reconstruction; evaluation rows on ``test``.
+    It trains on ``device`` (the batches are drawn on the CPU, as on any device, so the steps are
+    the same) and is returned there; its checkpoints are saved from the CPU."""
     out.mkdir(parents=True, exist_ok=True)
     if threads:
         torch.set_num_threads(threads)
@@ -179,13 +181,13 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
         encoder, meta = load_perception(out / "last.json")
         if meta["state"].get("done"):
             log(f"image model in {out} is trained ({meta['state']['step']} steps); skipping stage 1")
-            return encoder
+            return encoder.to(device)
         log(f"image model in {out} was interrupted at step {meta['state']['step']}; stage 1 starts again")
     torch.manual_seed(seed)
     n_seq, length = train.images.shape[:2]
     encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
                                            channels=cfg.channels, image_size=train.images.shape[2],
-                                           window=cfg.window, refine_steps=cfg.refine_steps))
+                                           window=cfg.window, refine_steps=cfg.refine_steps)).to(device)
     optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
     gen = torch.Generator()
     rows: list[dict[str, Any]] = []
@@ -196,7 +198,7 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
         gen.manual_seed(seed * BATCH_SEED_STRIDE + step)
         seq = torch.randint(0, n_seq, (cfg.perception_batch,), generator=gen).numpy()
         t = torch.randint(0, length, (cfg.perception_batch,), generator=gen).numpy()
-        frames = torch.as_tensor(train.images[seq, t])
+        frames = torch.as_tensor(train.images[seq, t]).to(device)
         for group in optimizer.param_groups:
             group["lr"] = _lr(cfg, step)
         _, recon = encoder(frames)
@@ -301,7 +303,7 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
         raise ValueError("train and test splits come from different env configs")
     test_states = load_eval_states(data / "test.npz")  # evaluation rows only
     encoder = train_perception(train, test, out / "perception", cfg, test_states=test_states, resume=resume,
-                               threads=dynamics.threads, seed=dynamics.seed, log=log)
+                               threads=dynamics.threads, seed=dynamics.seed, device=dynamics.device, log=log)
     t0 = time.perf_counter()
     train_w, test_w = inferred_windows(encoder, train), inferred_windows(encoder, test)
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
