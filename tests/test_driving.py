@@ -973,6 +973,7 @@ def test_the_continuous_cost_is_the_highways_with_highway_envs_on_road_factor():
 @needs_highway
 def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_path, monkeypatch, capsys):
     import json
+    import tempfile
 
     from gnn_agent import cli
 
@@ -982,11 +983,21 @@ def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_pa
     argv = ["compare", "--scene", "highway-continuous", "--out", str(out), "--transitions", "40",
             "--test-transitions", "20", "--train-steps", "3", "--episodes", "2", "--population", "8",
             "--iterations", "1", "--horizon", "2"]
-    assert cli.main(argv) != 0  # the default methods include DQN and PPO: refused before any recording
-    assert "pass --methods random,idle,gnn-mpc" in capsys.readouterr().err and not out.exists()
-    assert cli.main(argv + ["--methods", "random,idle,gnn-mpc"]) == 0
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger litters
+    (tmp_path / "tmp").mkdir()
+    for methods in (None, "random,oracle"):  # the default methods include DQN: refused before any recording
+        assert cli.main(argv + (["--methods", methods] if methods else [])) != 0
+        assert "pass --methods random,idle,ppo,gnn-mpc" in capsys.readouterr().err and not out.exists()
+    assert cli.main(argv + ["--methods", "random,idle,ppo-30,gnn-mpc"]) == 0
     result = json.loads((out / "rows.json").read_text())
-    assert [r["method"] for r in result["rows"]] == ["random", "idle", "gnn-mpc"]
+    assert [r["method"] for r in result["rows"]] == ["random", "idle", "ppo-30", "gnn-mpc"]
+    from gnn_agent.driving import baselines  # PPO on the continuous scene acts in the box, 2-vectors
+
+    driver = baselines.SB3Driver(baselines.load("ppo", "highway-continuous", 30, out / "ppo-30.safetensors"))
+    env = baselines.make_env("highway-continuous")
+    action = driver(env.reset(seed=0)[0])
+    env.close()
+    assert not driver.discrete and action.shape == (2,) and np.all(np.abs(action) <= 1)
     assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
     assert "continuous [acceleration, steering]" in (out / "report.md").read_text()
     assert data.load(out / "highway-continuous-train.npz").actions.shape[-1] == 2

@@ -1,6 +1,7 @@
 """SB3 DQN and PPO on the driving scenes: the model-free rows of the comparison (docs/driving.md section 3).
 
-Both use SB3's standard ``MlpPolicy`` on the scene's own observation, flattened: highway-env's
+Both use SB3's standard ``MlpPolicy`` on the scene's own observation, flattened (on the continuous scene
+only PPO, whose policy is then SB3's diagonal Gaussian on the action box; DQN has no continuous form): highway-env's
 default Kinematics observation, normalized (highway-fast-v0: 5 vehicles x [presence, x, y, vx, vy];
 intersection-v0: 15 vehicles x 7 features), which is what highway-env's own SB3 scripts train on.
 The model's unnormalized rows (:func:`adapter.make_env`) would hand an MLP road coordinates in the
@@ -110,13 +111,18 @@ def load(algo: str, name: str, steps: int, path: str | os.PathLike, seed: int = 
 
 
 class SB3Driver:
-    """The greedy action of an SB3 model; its observation is :func:`make_env`'s."""
+    """The greedy action of an SB3 model (a meta-action, or on a continuous scene PPO's mean action,
+    clipped to the box by SB3); its observation is :func:`make_env`'s."""
 
     def __init__(self, model) -> None:
-        self.model = model
+        from gymnasium import spaces
 
-    def __call__(self, obs: np.ndarray) -> int:
-        return int(self.model.predict(obs, deterministic=True)[0])
+        self.model = model
+        self.discrete = isinstance(model.action_space, spaces.Discrete)
+
+    def __call__(self, obs: np.ndarray):
+        action = self.model.predict(obs, deterministic=True)[0]
+        return int(action) if self.discrete else np.asarray(action, dtype=np.float64)
 
     def reset(self, seed: int) -> None:
         pass

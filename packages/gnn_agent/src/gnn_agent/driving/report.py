@@ -157,11 +157,11 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
     if cfg.arrival_reward and s.name != "intersection":
         raise ValueError(f"--arrival-reward is for --scene intersection (the scene with exits), not {s.name}")
-    if s.continuous:
-        bad = [m for m in cfg.method_list() if m not in ("random", "idle", "gnn-mpc")]
+    if s.continuous:  # DQN has no continuous form; the oracle's candidates are meta-actions
+        bad = [m for m in cfg.method_list() if m == "oracle" or m.startswith("dqn-")]
         if bad:
-            raise ValueError(f"--scene {s.name} (continuous actions) runs the methods random, idle (the zero action) "
-                             f"and gnn-mpc, not {bad}: pass --methods random,idle,gnn-mpc")
+            raise ValueError(f"--scene {s.name} (continuous actions) runs the methods random, idle (the zero action), "
+                             f"ppo and gnn-mpc, not {bad}: pass --methods random,idle,ppo,gnn-mpc")
     require("driving")  # before minutes of recording and training, not at the first row that needs it
     if any(baselines.parse(m, 1) for m in cfg.method_list()):
         require("ppo")
