@@ -267,7 +267,7 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     names = [r["method"] for r in rows]
     x = np.arange(len(rows))
     axes[0].bar(x, [r["return"] for r in rows], yerr=[r["return_ci"] for r in rows], capsize=4, color="tab:blue")
-    axes[0].set_title(f"{s.env_id}{', continuous actions' if s.continuous else ''}: return (95% CI)")
+    axes[0].set_title("return (95% CI)")
     rate = np.array([r["crash_rate"] for r in rows])
     lo, hi = np.array([r["crash_ci"] for r in rows]).T
     axes[1].bar(x, rate, yerr=[rate - lo, hi - rate], capsize=4, color="tab:red")
@@ -275,7 +275,9 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     axes[1].set_ylim(0, 1)
     for ax in axes:
         ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
-    fig.suptitle(f"{rows[0]['episodes']} seeded episodes per method", fontsize=9)
+    # the scene in the figure's title: a subplot's title as long as this is cut off at 5 rows
+    fig.suptitle(f"{s.env_id}{', continuous actions' if s.continuous else ''}: {rows[0]['episodes']} seeded "
+                 "episodes per method", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path)
 
