@@ -973,7 +973,6 @@ def test_the_continuous_cost_is_the_highways_with_highway_envs_on_road_factor():
 @needs_highway
 def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_path, monkeypatch, capsys):
     import json
-    import tempfile
 
     from gnn_agent import cli
 
@@ -983,8 +982,6 @@ def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_pa
     argv = ["compare", "--scene", "highway-continuous", "--out", str(out), "--transitions", "40",
             "--test-transitions", "20", "--train-steps", "3", "--episodes", "2", "--population", "8",
             "--iterations", "1", "--horizon", "2"]
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # where SB3's default logger litters
-    (tmp_path / "tmp").mkdir()
     for methods in (None, "random,oracle"):  # the default methods include DQN: refused before any recording
         assert cli.main(argv + (["--methods", methods] if methods else [])) != 0
         assert "pass --methods random,idle,ppo,gnn-mpc" in capsys.readouterr().err and not out.exists()

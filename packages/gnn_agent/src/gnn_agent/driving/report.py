@@ -73,7 +73,7 @@ def scene_name(text: str) -> str:
 @dataclass
 class Settings:
     scene: str = option("highway", "driving scene: highway (highway-fast-v0), highway-continuous (highway-fast-v0 "
-                        "with ContinuousAction; methods random, idle, gnn-mpc) or intersection (intersection-v0)",
+                        "with ContinuousAction; methods random, idle, ppo, gnn-mpc) or intersection (intersection-v0)",
                         scene_name)
     transitions: int = option(10_000, "training transitions recorded for the GNN (and the steps of dqn, ppo)",
                               positive_int)
@@ -303,8 +303,9 @@ def _markdown(result: dict, gif: bool) -> str:
     lines += ["", f"Collision AUC (1 step, from recorded states): {m['collision_auc']:.3f} "
               f"({m['collision_positives']} crashes in {m['collision_samples']} steps).", "",
               "## Policies", "",
-              "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters and normalized "
-              "observation) trained for N environment steps; the same seeded episodes as every row. GNN-MPC: "
+              "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters for highway-fast-v0's "
+              "meta-actions on every scene, and its normalized observation) trained for N environment steps; "
+              "the same seeded episodes as every row. GNN-MPC: "
               f"CEM horizon {cfg['horizon']}, {cfg['population']} candidates, {cfg['iterations']} iterations, crash "
               f"cost {cfg['crash_cost']:g}, progress reward {cfg['progress_reward']:g}, arrival reward "
               f"{cfg['arrival_reward']:g}.", "",

@@ -351,7 +351,7 @@ def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512, re
             pos = encoder(image)[0]
         if steps:
             pos = refine_positions(encoder, image, pos, steps)
-        out.append(pos.double().cpu().numpy())
+        out.append(pos.cpu().double().numpy())  # to the CPU first: MPS has no float64
     pos = np.concatenate(out) if out else np.zeros((0, encoder.config.n_slots, 2))
     return pos.reshape(*lead, encoder.config.n_slots, 2)
 
