@@ -284,10 +284,11 @@ def _plot(rows: list[dict], path: Path, s) -> None:
 
 def _markdown(result: dict, gif: bool) -> str:
     s, cfg, m = result["scene"], result["settings"], result["metrics"]
-    lines = [f"# gnn-agent on {s['env_id']}" + (" with continuous actions" if scene(s["name"]).continuous else ""), "",
+    continuous = scene(s["name"]).continuous
+    lines = [f"# gnn-agent on {s['env_id']}" + (" with continuous actions" if continuous else ""), "",
              f"{cfg['transitions']} training transitions ("
              + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
-                if scene(s["name"]).continuous else "sticky random actions")
+                if continuous else "sticky random actions")
              + f"), {cfg['train_steps']} training "
              f"steps; {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all."

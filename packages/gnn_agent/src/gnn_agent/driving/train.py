@@ -92,15 +92,15 @@ def to_batch(w: Windows, actions: int, continuous: bool = False) -> Batch:
     pos = (absolute[..., 1:3] - origin[:, None, None]) * mask[..., None]
     frame = torch.cat([pos, absolute[..., 3:7] * mask[..., None]], dim=-1)
     if continuous:  # (N, K, 2) [acceleration, steering] as recorded
-        onehot = torch.as_tensor(w.actions, dtype=torch.float32)
+        acts = torch.as_tensor(w.actions, dtype=torch.float32)
     else:
-        onehot = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
+        acts = torch.nn.functional.one_hot(torch.as_tensor(w.actions), actions).float()
     prev_abs = torch.as_tensor(w.prev, dtype=torch.float64)
     prev_mask = prev_abs[..., 0] > 0.5
     prev = torch.cat([(prev_abs[..., 1:3] - origin[:, None]), prev_abs[..., 3:7]], dim=-1) * prev_mask[..., None]
     first = w.rows[:, 0]
     intent = first[..., ROW:ROW + INTENT] if w.intent else np.zeros((*first.shape[:-1], INTENT))
-    return Batch(frame.float(), mask, origin.float(), onehot, torch.as_tensor(w.crash, dtype=torch.float32),
+    return Batch(frame.float(), mask, origin.float(), acts, torch.as_tensor(w.crash, dtype=torch.float32),
                  torch.as_tensor(w.valid), prev.float(), prev_mask, torch.as_tensor(intent, dtype=torch.float32))
 
 
