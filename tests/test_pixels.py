@@ -235,6 +235,27 @@ def test_velocity_step_unfolds_wall_bounces():
     assert fresh[0, 1, 0] == pytest.approx(diff[0, 1, 0]) and fresh[0, 0, 0] == pytest.approx(-f)
 
 
+def test_velocity_step_unfolds_only_toward_a_wall_the_ball_was_heading_for():
+    """A ball drifting away from the low wall (x 1.854 -> 1.938, +0.084 a step) whose previous
+    estimate is wrong (+1.632, after a misread collision) must get its finite difference back, not
+    the low wall's unfolding (x_t + x_{t-1} - 2 r = 1.792, which the wrong estimate flies to): the
+    ball was not heading for that wall. Before this rule such an estimate was kept step after step,
+    growing by 0.17 a step (docs/pixels.md, "Velocities")."""
+    from billiards_env import get_config
+
+    cfg = get_config("avoid-continuous")  # radius 1, box 10
+    prev = np.array([[[5.0, 5.0], [1.854, 4.0], [5.0, 8.0]]])
+    pos = np.array([[[5.3, 5.0], [1.938, 4.0], [5.0, 8.0]]])
+    wrong = np.array([[[0.3, 0.0], [1.632, 0.0], [0.0, 0.0]]])
+    vel = velocity_step(prev, pos, wrong, None, cfg)
+    assert vel[0, 1, 0] == pytest.approx(0.084)
+    # heading for that wall, the same frames are a bounce: the unfolding is taken
+    assert velocity_step(prev, pos, -wrong, None, cfg)[0, 1, 0] == pytest.approx(1.854 + 1.938 - 2.0)
+    # and so for the high wall, mirrored
+    mirror = velocity_step(10.0 - prev, 10.0 - pos, -wrong, None, cfg)
+    assert mirror[0, 1, 0] == pytest.approx(-0.084)
+
+
 @pytest.mark.parametrize("preset", ["avoid-discrete", "avoid-continuous"])
 def test_velocity_step_reads_the_ego_contact_rule(preset):
     """The env stops the ego at a contact (billiards_env.physics): from the env's own positions the
@@ -292,7 +313,7 @@ def test_the_gnn_trains_on_the_ego_stops_the_rewards_report(tmp_path):
 
 def test_estimated_velocities_beat_finite_differences_on_env_data():
     """From the env's own positions the estimator's velocities are far nearer the env's than the
-    finite difference's (docs/pixels.md: 0.012 against 0.074 on the discrete test split, 0.043
+    finite difference's (docs/pixels.md: 0.010 against 0.074 on the discrete test split, 0.019
     against 0.107 continuous)."""
     for name in ("avoid-discrete", "avoid-continuous"):
         ds = datasets.generate(name, "random", 6, 100, seed=5, split="test")
@@ -301,7 +322,8 @@ def test_estimated_velocities_beat_finite_differences_on_env_data():
         err = np.linalg.norm(est[:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
         fd = np.linalg.norm(np.diff(true[..., :2], axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
         np.testing.assert_allclose(est[..., :2], true[..., :2])
-        assert err < (0.3 if name == "avoid-discrete" else 0.5) * fd, (name, err, fd)  # 0.19x / 0.32x here
+        # 0.19x / 0.18x here; continuous was 0.32x when an unfolding could be taken away from its wall
+        assert err < 0.25 * fd, (name, err, fd)
 
 
 # ------------------------------------------------------------------ training reads no states

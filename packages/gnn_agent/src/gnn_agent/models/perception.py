@@ -281,7 +281,10 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
                                                        config.radius, config.size))
     low = pos + prev - 2 * config.radius  # after a bounce off the low wall: moving up
     high = pos + prev - 2 * (config.size - config.radius)  # off the high wall: moving down
-    cands = np.stack([diff, np.where(low > 0, low, np.inf), np.where(high < 0, high, np.inf)])
+    # a bounce needs a ball that was heading for that wall: without this, a wrong estimate that
+    # matches an unfolding is kept step after step (growing as the ball leaves the wall)
+    cands = np.stack([diff, np.where((low > 0) & (expect < 0), low, np.inf),
+                      np.where((high < 0) & (expect > 0), high, np.inf)])
     pick = np.argmin(np.abs(cands - flown[None]), axis=0)
     vel = np.take_along_axis(cands, pick[None], axis=0)[0]
     if action is not None:
