@@ -240,7 +240,7 @@ def test_velocity_step_unfolds_only_toward_a_wall_the_ball_was_heading_for():
     estimate is wrong (+1.632, after a misread collision) must get its finite difference back, not
     the low wall's unfolding (x_t + x_{t-1} - 2 r = 1.792, which the wrong estimate flies to): the
     ball was not heading for that wall. Before this rule such an estimate was kept step after step,
-    growing by 0.17 a step (docs/pixels.md, "Velocities")."""
+    growing by 0.17 a step (docs/pixels.md, "The wall-unfolding fix")."""
     from billiards_env import get_config
 
     cfg = get_config("avoid-continuous")  # radius 1, box 10

@@ -250,10 +250,11 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     """The velocities (B, K, 2) at the frame with positions ``pos`` (B, K, 2), the frame before at
     ``prev``: per ball and axis, whichever of the finite difference ``pos - prev`` and the two
     wall-bounce unfoldings (the velocity after bouncing off the low or the high wall within the
-    step, ``pos + prev - 2 wall``) is nearest the velocity the dynamics lead one to expect. That
-    expectation is each ball's previous velocity ``prev_vel`` and, for the ego (slot 0), the env's
-    action rule (:func:`~.gnn.ego_command`) applied to it, each flown one step from ``prev`` with
-    wall bounces. Rows of ``prev_vel`` that are NaN (or all rows, if it is None) have no previous
+    step, ``pos + prev - 2 wall``, a candidate only where the expected velocity heads for that wall)
+    is nearest the velocity the dynamics lead one to expect. That expectation is each ball's
+    previous velocity ``prev_vel`` and, for the ego (slot 0), the env's action rule
+    (:func:`~.gnn.ego_command`) applied to it, each flown one step from ``prev`` with wall bounces.
+    Rows of ``prev_vel`` that are NaN (or all rows, if it is None) have no previous
     velocity: their expectation is the finite difference itself, which already holds the action
     (a discrete action, which sets the velocity, is still applied). ``action`` (B, A) led from
     ``prev`` to ``pos`` (one-hot for discrete actions; None: the ego is expected to keep its velocity).
