@@ -50,9 +50,9 @@ pretrained: $(STAMP)
 # The pretrained pixel models (docs/pixels.md; the shipped ones were trained by these settings): 200 + 50
 # sequences with frames, the image model, then the GNN on the states it infers. Discrete: the image
 # model without the window (its run predates it); continuous: seed 1 (seed 0 left one slot on no ball),
-# and its GNN on the states inferred from 1000 sequences (the state GNN's) with the state GNN's
-# recipe (one-step loss, batch 256, 40 x 1000 steps); its image model is the 200-sequence run's (that
-# run's one-step GNN stage is not used).
+# and its GNN on the states inferred from 1000 sequences (the state GNN's) with a two-step loss,
+# batch 256, 40 x 1000 steps (docs/pixels.md: 1.33x the state GNN at 10 steps, 1.56x with the state
+# GNN's one-step loss); its image model is the 200-sequence run's (that run's GNN stage is not used).
 pretrained-pixel: $(STAMP)
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/billiards-env generate --preset $$p --train 200 --test 50 --out data/$$p-pixels -q; done
@@ -69,7 +69,7 @@ pretrained-pixel: $(STAMP)
 	  --out data/avoid-continuous-pixels-1000 -q
 	mkdir -p runs/pixel-avoid-continuous && cp -r runs/pixel-avoid-continuous-200/perception runs/pixel-avoid-continuous/
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels-1000 --out runs/pixel-avoid-continuous \
-	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 1 --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
+	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 2 --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pixel-$$p --name $$p; done
 
