@@ -869,6 +869,31 @@ def test_compare_with_intent_records_trains_and_plans_with_it(tmp_path, monkeypa
     assert "Intent on" in (tmp_path / "report.md").read_text()
 
 
+
+@needs_highway
+def test_one_output_folder_given_two_scenes_reuses_nothing_of_the_other_scene(tmp_path, monkeypatch):
+    """The model, SB3 weights and episodes are keyed by the scene: the intersection run into a folder that
+    holds a highway run trains its own model and baseline and plays its own episodes."""
+    import json
+
+    from gnn_agent.driving import baselines, report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    trained = []
+    for fn, module in ((train.train, train), (baselines.train, baselines)):
+        monkeypatch.setattr(module, "train", lambda *a, f=fn, **kw: trained.append(f.__module__) or f(*a, **kw))
+    common = dict(transitions=40, test_transitions=20, train_steps=3, episodes=1, population=8, iterations=1,
+                  methods="idle,dqn,gnn-mpc")
+    rows = {}
+    for name in ("highway", "intersection"):
+        trained.clear()
+        rows[name] = report.run(report.Settings(scene=name, **common), tmp_path, log=lambda *_: None)["rows"]
+        assert sorted(trained) == ["gnn_agent.driving.baselines", "gnn_agent.driving.train"], name
+        for key in ("model.safetensors", "dqn-40.safetensors", "episodes-idle.json"):
+            assert json.loads((tmp_path / f"{key}.key.json").read_text())["scene"] == name
+    assert rows["highway"][0]["return"] != rows["intersection"][0]["return"]  # idle's episodes played again
+
 # ------------------------------------------------------------------ continuous actions (docs/driving.md section 3.3)
 @needs_highway
 def test_the_continuous_scene_is_highway_envs_continuous_action():

@@ -7,7 +7,9 @@ against constant velocity on a test recording, evaluates random, always-IDLE, SB
 ``--pair-episodes``, two cars planning with the GNN (driving.multi); it writes ``report.md``
 (tables with 95% intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode.
 Every stage is kept in the output folder (recordings, ``model.safetensors``, the SB3 weights,
-``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun.
+``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun. The keys of the
+model, the SB3 weights and the episodes name the scene, so one output folder given to two scenes
+makes each its own (the recordings' file names carry the scene).
 """
 
 from __future__ import annotations
@@ -145,7 +147,8 @@ def _episodes(path: Path, key: dict, cls, timings: dict, make) -> list:
 def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
     """An SB3 baseline trained (or reloaded) and the path of its weights."""
     weights = out / f"{algo}-{steps}.safetensors"
-    key = {"algo": algo, "steps": steps, "seed": seed, "hyperparameters": baselines.hyperparameters(algo, steps)}
+    key = {"scene": name, "algo": algo, "steps": steps, "seed": seed,
+           "hyperparameters": baselines.hyperparameters(algo, steps)}
     model = _stage(weights, key, lambda: baselines.train(algo, name, steps, seed=seed),
                    lambda p: baselines.load(algo, name, steps, p, seed=seed), baselines.save)
     return model, weights
@@ -193,7 +196,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent)
     train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
     model = timed("train", lambda: _stage(
-        out / "model.safetensors", {"train": train_key, "transitions": cfg.transitions, "seed": cfg.seed},
+        out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
+                                    "seed": cfg.seed},
         lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
         lambda net, p: save_model(net, p)))
     metrics = timed("metrics", lambda: train.evaluate(model, test_w))
@@ -209,7 +213,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     # the optional cost terms only where on, so that the episodes of the default cost keep their keys
     mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward") if getattr(cfg, k)})
     for method in cfg.method_list():
-        key: dict = {"episodes": cfg.episodes}
+        key: dict = {"scene": s.name, "episodes": cfg.episodes}
         env = None
         baseline = baselines.parse(method, cfg.transitions)
         if baseline:
