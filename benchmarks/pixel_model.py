@@ -1,6 +1,6 @@
 """Figures of a pixel world model on held-out sequences (docs/pixels.md).
 
-    python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--windows 200]
+    python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--windows 2000]
 
 Perception (the image model alone, tracked): aligned position error after the
 per-sequence matching on the first frames, identity-swap rate, velocity error, each
@@ -8,8 +8,10 @@ beside the CNN's positions without refinement (and the velocity beside the plain
 difference). Prediction: 1/5/10-step position RMSE of pixel-model rollouts from
 inferred states against the true states, beside the state GNN (the shipped model of
 the action mode, or --state-model) rolled out from the true states of the same
-windows, and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
-baseline's. True states are read for scoring only.
+windows, with a 95% interval of the ratio (a bootstrap over the test sequences, whose windows
+overlap), and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
+baseline's. True states are read for scoring only. A few windows with a collision carry most of
+the squared error, so 200 windows leave the 10-step ratio uncertain by about +-0.4 (docs/pixels.md).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 
 from billiards_env import datasets
+from billiards_env.stats import bootstrap_ratio_interval
 from gnn_agent import load_model, load_pretrained
 from gnn_agent.models.perception import encode_frames, estimate_states, track
 from gnn_agent.models.pixel import load_pixel_model
@@ -34,7 +37,7 @@ def main() -> None:
     ap.add_argument("--model", required=True, help="run directory of `gnn-agent train --model pixel`")
     ap.add_argument("--data", required=True, help="dataset directory (its test.npz) or a .npz")
     ap.add_argument("--sequences", type=int, default=50)
-    ap.add_argument("--windows", type=int, default=200, help="10-step windows for the prediction figures")
+    ap.add_argument("--windows", type=int, default=2000, help="10-step windows for the prediction figures")
     ap.add_argument("--state-model", help="state GNN checkpoint (default: the shipped one of the action mode)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
@@ -81,17 +84,27 @@ def main() -> None:
     state_gnn = load_model(args.state_model) if args.state_model else load_pretrained(f"avoid-{ds.config.action_mode}")
     pred_state, _ = state_gnn.rollout(true[seq, start], acts)
 
-    def rmse(p):
-        return np.sqrt(((p[..., :2] - target[..., :2]) ** 2).sum(-1).mean(axis=(0, 2)))
+    def squared(p):  # (windows, steps): squared position error summed over the balls
+        return ((p[..., :2] - target[..., :2]) ** 2).sum(-1).sum(-1)
 
+    def rmse(p):
+        return np.sqrt(squared(p).mean(axis=0) / n_balls)
+
+    n_balls = target.shape[2]
     rp, rs = rmse(pred), rmse(pred_state)
+    # per test sequence: the sums of its windows' squared errors, resampled in pairs
+    groups = np.unique(seq)
+    per_seq = [np.stack([squared(p)[seq == g].sum(0) for g in groups]) for p in (pred, pred_state)]
     cv = constant_velocity(torch.as_tensor(s0), h, ds.config).numpy()
     rc = rmse(cv)
     print(f"\nprediction: {args.windows} windows of {h} steps from {k} test sequences")
-    print("| steps | pixel model RMSE | state GNN RMSE (true start) | ratio | constant velocity (inferred start) |")
+    print("| steps | pixel model RMSE | state GNN RMSE (true start) | ratio [95% interval] | constant velocity "
+          "(inferred start) |")
     print("|---|---|---|---|---|")
     for j in (1, 5, 10):
-        print(f"| {j} | {rp[j - 1]:.4f} | {rs[j - 1]:.4f} | {rp[j - 1] / rs[j - 1]:.2f} | {rc[j - 1]:.4f} |")
+        lo, hi = bootstrap_ratio_interval(per_seq[0][:, j - 1], per_seq[1][:, j - 1])
+        print(f"| {j} | {rp[j - 1]:.4f} | {rs[j - 1]:.4f} | {rp[j - 1] / rs[j - 1]:.2f} [{np.sqrt(lo):.2f}, "
+              f"{np.sqrt(hi):.2f}] | {rc[j - 1]:.4f} |")
     frames = np.stack([ds.images[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)]).astype(np.float64) / 255
     # the rendered rollout, its slots back in the model's own order
     inv = np.argsort(perm[seq], axis=1)

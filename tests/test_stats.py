@@ -53,6 +53,21 @@ def test_bootstrap_interval_covers_the_mean_and_is_seeded():
     assert stats.bootstrap_mean_interval(x) == (lo, hi)
 
 
+
+def test_ratio_interval_covers_the_ratio_resamples_groups_in_pairs_and_is_seeded():
+    rng = np.random.default_rng(2)
+    den = rng.exponential(1.0, 50)
+    num = 1.5 * den * rng.uniform(0.9, 1.1, 50)  # paired: the ratio is near 1.5 in every group
+    lo, hi = stats.bootstrap_ratio_interval(num, den)
+    assert lo < num.sum() / den.sum() < hi and 1.4 < lo and hi < 1.6
+    # unpaired resampling of the same values would be far wider: the pairing is what narrows it
+    lo_u, hi_u = stats.bootstrap_ratio_interval(num, rng.permutation(den))
+    assert hi_u - lo_u > 3 * (hi - lo)
+    assert stats.bootstrap_ratio_interval(num, den) == (lo, hi)
+    for a, b in (([1.0], [1.0, 2.0]), ([], []), ([1.0], [0.0]), ([1.0], [np.nan])):
+        with pytest.raises(ValueError):
+            stats.bootstrap_ratio_interval(a, b)
+
 def test_rate_interval_never_collapses_at_zero():
     r = stats.rate_interval(np.zeros(10), steps=100)
     assert (r.rate, r.low) == (0.0, 0.0)

@@ -99,6 +99,31 @@ def bootstrap_mean_interval(values: Sequence[float], confidence: float = CONFIDE
     return float(lo), float(hi)
 
 
+
+def bootstrap_ratio_interval(numerators: Sequence[float], denominators: Sequence[float],
+                             confidence: float = CONFIDENCE, resamples: int = RESAMPLES,
+                             seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``sum(numerators) / sum(denominators)`` over independent
+    groups, resampled in pairs: group i contributes ``numerators[i]`` and ``denominators[i]`` (e.g.
+    two models' squared errors summed over the windows of one test sequence, which overlap)."""
+    a, b = np.asarray(numerators, dtype=np.float64), np.asarray(denominators, dtype=np.float64)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0 or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("need two non-empty 1-D sequences of finite values of the same length")
+    if (b < 0).any() or b.sum() <= 0:
+        raise ValueError("the denominators must be >= 0 with a positive sum")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    rng = np.random.default_rng(seed)
+    ratios = np.empty(resamples)
+    for start in range(0, resamples, 1000):
+        stop = min(start + 1000, resamples)
+        idx = rng.integers(0, len(a), (stop - start, len(a)))
+        with np.errstate(divide="ignore", invalid="ignore"):  # a resample of zero denominators only: inf
+            ratios[start:stop] = a[idx].sum(axis=1) / b[idx].sum(axis=1)
+    half = (1.0 - confidence) / 2
+    lo, hi = np.quantile(ratios, [half, 1.0 - half])
+    return float(lo), float(hi)
+
 @dataclass(frozen=True)
 class RateInterval:
     """A collision rate with its interval: ``low <= rate <= high``."""
