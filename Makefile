@@ -53,18 +53,19 @@ pretrained: $(STAMP)
 # and its GNN on the states inferred from 1000 sequences (the state GNN's) with a two-step loss,
 # batch 256, 40 x 1000 steps (docs/pixels.md: 1.33x the state GNN at 10 steps, 1.56x with the state
 # GNN's one-step loss); its image model is the 200-sequence run's (that run's GNN stage is not used).
+# --starts 1: the shipped image models predate the starts (one run of --seed each).
 pretrained-pixel: $(STAMP)
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/billiards-env generate --preset $$p --train 200 --test 50 --out data/$$p-pixels -q; done
 	$(VENV)/bin/billiards-env generate --preset avoid-discrete --train 200 --test 50 --ball-colors same \
 	  --out data/avoid-discrete-same-pixels -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels --out runs/pixel-avoid-discrete \
-	  --perception-steps 500 --eval-every 250 --epochs 20 --steps-per-epoch 1000 --eval-windows 500 --threads 1 -q
+	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 20 --steps-per-epoch 1000 --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-same-pixels \
-	  --out runs/pixel-avoid-discrete-same --perception-steps 600 --eval-every 150 --epochs 20 --steps-per-epoch 1000 \
+	  --out runs/pixel-avoid-discrete-same --starts 1 --perception-steps 600 --eval-every 150 --epochs 20 --steps-per-epoch 1000 \
 	  --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels --out runs/pixel-avoid-continuous-200 \
-	  --perception-steps 500 --eval-every 250 --epochs 1 --steps-per-epoch 1 --eval-windows 500 --seed 1 --threads 1 -q
+	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 1 --steps-per-epoch 1 --eval-windows 500 --seed 1 --threads 1 -q
 	$(VENV)/bin/billiards-env generate --preset avoid-continuous --train 1000 --test 50 \
 	  --out data/avoid-continuous-pixels-1000 -q
 	mkdir -p runs/pixel-avoid-continuous && cp -r runs/pixel-avoid-continuous-200/perception runs/pixel-avoid-continuous/

@@ -391,6 +391,31 @@ def _weights(out):
     return [p.detach().clone() for p in [*model.encoder.parameters(), *model.dynamics.net.parameters()]]
 
 
+
+def test_image_model_starts_keep_the_lowest_reconstruction_and_it_goes_on_as_one_run(tmp_path):
+    """--starts 3: three starts of --start-steps steps, the one with the lowest test reconstruction
+    loss (frames only) goes on, and it goes on exactly as a single run of its seed would; --starts 1
+    is the single run of --seed itself."""
+    import json
+
+    from gnn_agent.training.pixel_trainer import PixelConfig, load_frames, train_perception
+
+    data = _tiny_data(tmp_path / "data")
+    train, test = load_frames(data / "train.npz"), load_frames(data / "test.npz")
+    base = dict(perception_steps=6, perception_batch=4, eval_every=3, eval_sequences=2, channels=4)
+    logs = []
+    multi = train_perception(train, test, tmp_path / "multi", PixelConfig(starts=3, start_steps=2, **base), seed=1,
+                             log=logs.append)
+    state = json.loads((tmp_path / "multi" / "last.json").read_text())["state"]
+    assert state["start_seeds"] == [3, 4, 5] and len(state["start_recon"]) == 3
+    assert len(set(state["start_recon"])) == 3  # three different initial weights
+    assert state["seed"] == state["start_seeds"][int(np.argmin(state["start_recon"]))]
+    assert sum("perception start seed" in line for line in logs) == 3
+    single = train_perception(train, test, tmp_path / "single", PixelConfig(starts=1, **base), seed=state["seed"],
+                              log=lambda s: None)
+    assert all(torch.equal(a, b) for a, b in zip(multi.state_dict().values(), single.state_dict().values()))
+    assert json.loads((tmp_path / "single" / "last.json").read_text())["state"]["seed"] == state["seed"]
+
 def test_pixel_training_never_reads_states(tmp_path, monkeypatch):
     data = _tiny_data(tmp_path / "data")
     _train_tiny(data, tmp_path / "real")

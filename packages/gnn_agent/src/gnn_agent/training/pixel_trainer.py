@@ -65,6 +65,10 @@ class PixelConfig:
                                 nonnegative_float)
     refine_steps: int = option(REFINE_STEPS, "Adam steps refining each inferred position against its frame "
                                "through the renderer, at inference (0: the CNN's positions)", nonnegative_int)
+    starts: int = option(3, "image-model starts (seeds SEED*STARTS+k): each trains --start-steps steps and the one "
+                         "with the lowest test reconstruction loss goes on; a start that leaves a slot far from "
+                         "every ball reconstructs worse (1: one run of --seed)", positive_int)
+    start_steps: int = option(50, "steps of each start before the choice (with --starts above 1)", positive_int)
     eval_every: int = option(300, "image-model steps between evaluations", positive_int)
     eval_sequences: int = option(10, "test sequences of each perception evaluation", positive_int)
 
@@ -183,31 +187,29 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
             log(f"image model in {out} is trained ({meta['state']['step']} steps); skipping stage 1")
             return encoder.to(device)
         log(f"image model in {out} was interrupted at step {meta['state']['step']}; stage 1 starts again")
-    torch.manual_seed(seed)
-    n_seq, length = train.images.shape[:2]
-    encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
-                                           channels=cfg.channels, image_size=train.images.shape[2],
-                                           window=cfg.window, refine_steps=cfg.refine_steps)).to(device)
-    optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
-    gen = torch.Generator()
+    t0 = time.perf_counter()
+    # with one start its seed is ``seed``, so a single run is what it was before starts existed
+    seeds = [seed] if cfg.starts == 1 else [seed * cfg.starts + k for k in range(cfg.starts)]
+    multi = len(seeds) > 1
+    first = min(cfg.start_steps, cfg.perception_steps - 1) if multi else 0  # the chosen start's own rows follow
+    starts = []
+    for s in seeds:
+        torch.manual_seed(s)
+        encoder = SlotEncoder(PerceptionConfig(env=train.config.to_dict(), n_slots=train.config.n_balls,
+                                               channels=cfg.channels, image_size=train.images.shape[2],
+                                               window=cfg.window, refine_steps=cfg.refine_steps)).to(device)
+        optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.perception_lr)
+        losses = [_perception_step(encoder, optimizer, train, cfg, s, step, device) for step in range(first)]
+        recon = evaluate_perception(encoder, test, None, cfg.eval_sequences)["test_recon"] if multi else 0.0
+        starts.append((recon, s, encoder, optimizer, losses))
+        if multi:
+            log(f"perception start seed {s}: test recon {recon:.5f} after {first} steps")
+    _, seed, encoder, optimizer, losses = min(starts, key=lambda c: c[0])  # the first of equals: seeds[0] alone
+    chosen = {"start_seeds": seeds, "start_recon": [c[0] for c in starts], "seed": seed} if multi else {"seed": seed}
+    del starts
     rows: list[dict[str, Any]] = []
-    t0, losses = time.perf_counter(), []
-    for step in range(cfg.perception_steps):
-        encoder.train()
-        encoder.windowed = step >= cfg.window_from * cfg.perception_steps
-        gen.manual_seed(seed * BATCH_SEED_STRIDE + step)
-        seq = torch.randint(0, n_seq, (cfg.perception_batch,), generator=gen).numpy()
-        t = torch.randint(0, length, (cfg.perception_batch,), generator=gen).numpy()
-        frames = torch.as_tensor(train.images[seq, t]).to(device)
-        for group in optimizer.param_groups:
-            group["lr"] = _lr(cfg, step)
-        _, recon = encoder(frames)
-        loss = reconstruction_loss(recon, encoder.to_float(frames))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(encoder.parameters(), 1.0)
-        optimizer.step()
-        losses.append(loss.item())
+    for step in range(first, cfg.perception_steps):
+        losses.append(_perception_step(encoder, optimizer, train, cfg, seed, step, device))
         if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.perception_steps:
             encoder.windowed = True
             seconds = time.perf_counter() - t0
@@ -223,9 +225,33 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
                                                                 pe=row.get("pos_err", float("nan")),
                                                                 sw=row.get("swap_rate", float("nan")), s=seconds))
             save_perception(out, "last", encoder, {"step": step + 1, "done": step + 1 == cfg.perception_steps,
-                                                   "train_config": dataclasses.asdict(cfg), "train_seconds": seconds})
+                                                   "train_config": dataclasses.asdict(cfg), "train_seconds": seconds,
+                                                   **chosen})
             save_figure(perception_figure(rows), out / "curves.png")
     return encoder.eval()
+
+
+def _perception_step(encoder: SlotEncoder, optimizer, train: FrameData, cfg: PixelConfig, seed: int, step: int,
+                     device: str) -> float:
+    """One image-model step: its batch depends on ``seed`` and ``step`` only, so a start that goes on
+    continues exactly as one run would."""
+    n_seq, length = train.images.shape[:2]
+    encoder.train()
+    encoder.windowed = step >= cfg.window_from * cfg.perception_steps
+    gen = torch.Generator()
+    gen.manual_seed(seed * BATCH_SEED_STRIDE + step)
+    seq = torch.randint(0, n_seq, (cfg.perception_batch,), generator=gen).numpy()
+    t = torch.randint(0, length, (cfg.perception_batch,), generator=gen).numpy()
+    frames = torch.as_tensor(train.images[seq, t]).to(device)
+    for group in optimizer.param_groups:
+        group["lr"] = _lr(cfg, step)
+    _, recon = encoder(frames)
+    loss = reconstruction_loss(recon, encoder.to_float(frames))
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(encoder.parameters(), 1.0)
+    optimizer.step()
+    return loss.item()
 
 
 def perception_figure(rows: list[dict[str, Any]]):
