@@ -51,8 +51,8 @@ pretrained: $(STAMP)
 # sequences with frames, the image model, then the GNN on the states it infers. Discrete: the image
 # model without the window (its run predates it); continuous: seed 1 (seed 0 left one slot on no ball),
 # and its GNN on the states inferred from 1000 sequences (the state GNN's) with a two-step loss,
-# batch 256, 40 x 1000 steps (docs/pixels.md: 1.33x the state GNN at 10 steps, 1.56x with the state
-# GNN's one-step loss); its image model is the 200-sequence run's (that run's GNN stage is not used).
+# batch 256, 40 x 1000 steps (docs/pixels.md has its figures against the state GNN's one-step loss);
+# its image model is the 200-sequence run's (that run's GNN stage is not used).
 # --starts 1: the shipped image models predate the starts (one run of --seed each).
 pretrained-pixel: $(STAMP)
 	for p in avoid-continuous avoid-discrete; do \
