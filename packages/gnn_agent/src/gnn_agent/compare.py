@@ -387,7 +387,8 @@ def write_compare_report(rows: list[Row], out: Path, plan: Plan, seconds: float)
         ax.grid(axis="x", alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.text(0.5, 0.01, interval_caption([r.episodes for r in rows], CONFIDENCE)
-             + " Bands: the intervals of random and GT-MPC."
+             + (" Bands: the intervals of random and GT-MPC." if any(r.method in ("random", "gt-mpc") for r in rows)
+                else "")
              + (" Rows stored without their episodes: mean +- 1.96 s.e., widened likewise." if estimated else ""),
              ha="center", va="bottom", fontsize=8, wrap=True)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
