@@ -10,8 +10,9 @@ inferred states against the true states, beside the state GNN (the shipped model
 the action mode, or --state-model) rolled out from the true states of the same
 windows, with a 95% interval of the ratio (a bootstrap over the test sequences, whose windows
 overlap), and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
-baseline's. True states are read for scoring only. A few windows with a collision carry most of
-the squared error, so 200 windows leave the 10-step ratio uncertain by about +-0.4 (docs/pixels.md).
+baseline's. True states are read for scoring only. A few windows carry most of
+the squared error, so on 200 windows the 10-step ratio's interval spans about -0.2 / +0.3 to -0.3 / +0.6
+(docs/pixels.md).
 """
 
 from __future__ import annotations

@@ -869,7 +869,6 @@ def test_compare_with_intent_records_trains_and_plans_with_it(tmp_path, monkeypa
     assert "Intent on" in (tmp_path / "report.md").read_text()
 
 
-
 @needs_highway
 def test_one_output_folder_given_two_scenes_reuses_nothing_of_the_other_scene(tmp_path, monkeypatch):
     """The model, SB3 weights and episodes are keyed by the scene: the intersection run into a folder that
@@ -893,6 +892,7 @@ def test_one_output_folder_given_two_scenes_reuses_nothing_of_the_other_scene(tm
         for key in ("model.safetensors", "dqn-40.safetensors", "episodes-idle.json"):
             assert json.loads((tmp_path / f"{key}.key.json").read_text())["scene"] == name
     assert rows["highway"][0]["return"] != rows["intersection"][0]["return"]  # idle's episodes played again
+
 
 # ------------------------------------------------------------------ continuous actions (docs/driving.md section 3.3)
 @needs_highway

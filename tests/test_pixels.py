@@ -391,7 +391,6 @@ def _weights(out):
     return [p.detach().clone() for p in [*model.encoder.parameters(), *model.dynamics.net.parameters()]]
 
 
-
 def test_image_model_starts_keep_the_lowest_reconstruction_and_it_goes_on_as_one_run(tmp_path):
     """--starts 3: three starts of --start-steps steps, the one with the lowest test reconstruction
     loss (frames only) goes on, and it goes on exactly as a single run of its seed would; --starts 1
@@ -415,6 +414,7 @@ def test_image_model_starts_keep_the_lowest_reconstruction_and_it_goes_on_as_one
                               log=lambda s: None)
     assert all(torch.equal(a, b) for a, b in zip(multi.state_dict().values(), single.state_dict().values()))
     assert json.loads((tmp_path / "single" / "last.json").read_text())["state"]["seed"] == state["seed"]
+
 
 def test_pixel_training_never_reads_states(tmp_path, monkeypatch):
     data = _tiny_data(tmp_path / "data")

@@ -53,7 +53,6 @@ def test_bootstrap_interval_covers_the_mean_and_is_seeded():
     assert stats.bootstrap_mean_interval(x) == (lo, hi)
 
 
-
 def test_ratio_interval_covers_the_ratio_resamples_groups_in_pairs_and_is_seeded():
     rng = np.random.default_rng(2)
     den = rng.exponential(1.0, 50)
@@ -67,6 +66,7 @@ def test_ratio_interval_covers_the_ratio_resamples_groups_in_pairs_and_is_seeded
     for a, b in (([1.0], [1.0, 2.0]), ([], []), ([1.0], [0.0]), ([1.0], [np.nan])):
         with pytest.raises(ValueError):
             stats.bootstrap_ratio_interval(a, b)
+
 
 def test_rate_interval_never_collapses_at_zero():
     r = stats.rate_interval(np.zeros(10), steps=100)

@@ -99,7 +99,6 @@ def bootstrap_mean_interval(values: Sequence[float], confidence: float = CONFIDE
     return float(lo), float(hi)
 
 
-
 def bootstrap_ratio_interval(numerators: Sequence[float], denominators: Sequence[float],
                              confidence: float = CONFIDENCE, resamples: int = RESAMPLES,
                              seed: int = 0) -> tuple[float, float]:
@@ -123,6 +122,7 @@ def bootstrap_ratio_interval(numerators: Sequence[float], denominators: Sequence
     half = (1.0 - confidence) / 2
     lo, hi = np.quantile(ratios, [half, 1.0 - half])
     return float(lo), float(hi)
+
 
 @dataclass(frozen=True)
 class RateInterval:
