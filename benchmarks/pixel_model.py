@@ -94,8 +94,12 @@ def main() -> None:
     n_balls = target.shape[2]
     rp, rs = rmse(pred), rmse(pred_state)
     # per test sequence: the sums of its windows' squared errors, resampled in pairs
-    groups = np.unique(seq)
-    per_seq = [np.stack([squared(p)[seq == g].sum(0) for g in groups]) for p in (pred, pred_state)]
+    groups, group_of = np.unique(seq, return_inverse=True)
+    per_seq = []
+    for p in (pred, pred_state):
+        sums = np.zeros((len(groups), h))
+        np.add.at(sums, group_of, squared(p))
+        per_seq.append(sums)
     cv = constant_velocity(torch.as_tensor(s0), h, ds.config).numpy()
     rc = rmse(cv)
     print(f"\nprediction: {args.windows} windows of {h} steps from {k} test sequences")

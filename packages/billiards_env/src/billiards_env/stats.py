@@ -87,15 +87,21 @@ def bootstrap_mean_interval(values: Sequence[float], confidence: float = CONFIDE
     x = np.asarray(values, dtype=np.float64)
     if x.ndim != 1 or len(x) == 0 or not np.isfinite(x).all():
         raise ValueError("need a non-empty 1-D sequence of finite values")
+    return _percentile_bootstrap(lambda idx: x[idx].mean(axis=1), len(x), confidence, resamples, seed)
+
+
+def _percentile_bootstrap(statistic, n: int, confidence: float, resamples: int, seed: int) -> tuple[float, float]:
+    """The ``confidence`` percentile interval of ``statistic(idx)`` over seeded resamples ``idx``
+    (k, n) of n independent units with replacement, drawn in chunks that bound the memory at 1000 x n."""
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     rng = np.random.default_rng(seed)
-    means = np.empty(resamples)
-    for start in range(0, resamples, 1000):  # chunks bound the memory at 1000 x len(x)
+    values = np.empty(resamples)
+    for start in range(0, resamples, 1000):
         stop = min(start + 1000, resamples)
-        means[start:stop] = x[rng.integers(0, len(x), (stop - start, len(x)))].mean(axis=1)
+        values[start:stop] = statistic(rng.integers(0, n, (stop - start, n)))
     half = (1.0 - confidence) / 2
-    lo, hi = np.quantile(means, [half, 1.0 - half])
+    lo, hi = np.quantile(values, [half, 1.0 - half])
     return float(lo), float(hi)
 
 
@@ -110,18 +116,12 @@ def bootstrap_ratio_interval(numerators: Sequence[float], denominators: Sequence
         raise ValueError("need two non-empty 1-D sequences of finite values of the same length")
     if (b < 0).any() or b.sum() <= 0:
         raise ValueError("the denominators must be >= 0 with a positive sum")
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    rng = np.random.default_rng(seed)
-    ratios = np.empty(resamples)
-    for start in range(0, resamples, 1000):
-        stop = min(start + 1000, resamples)
-        idx = rng.integers(0, len(a), (stop - start, len(a)))
+
+    def ratio(idx):
         with np.errstate(divide="ignore", invalid="ignore"):  # a resample of zero denominators only: inf
-            ratios[start:stop] = a[idx].sum(axis=1) / b[idx].sum(axis=1)
-    half = (1.0 - confidence) / 2
-    lo, hi = np.quantile(ratios, [half, 1.0 - half])
-    return float(lo), float(hi)
+            return a[idx].sum(axis=1) / b[idx].sum(axis=1)
+
+    return _percentile_bootstrap(ratio, len(a), confidence, resamples, seed)
 
 
 @dataclass(frozen=True)
