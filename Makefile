@@ -47,28 +47,33 @@ pretrained: $(STAMP)
 	for p in avoid-continuous avoid-discrete; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pretrained-$$p --name $$p; done
 
-# The pretrained pixel models (docs/pixels.md; the shipped ones were trained by these settings): 200 + 50
-# sequences with frames, the image model, then the GNN on the states it infers. Discrete: the image
-# model without the window (its run predates it); continuous: seed 1 (seed 0 left one slot on no ball),
-# and its GNN on the states inferred from 1000 sequences (the state GNN's) with a two-step loss,
-# batch 256, 40 x 1000 steps (docs/pixels.md has its figures against the state GNN's one-step loss);
-# its image model is the 200-sequence run's (that run's GNN stage is not used).
+# The pretrained pixel models (docs/pixels.md; the shipped ones were trained by these settings): the image
+# model on 200 + 50 sequences with frames, then the GNN on the states it infers from 1000 sequences (the
+# state GNN's), batch 256, 40 x 1000 steps: discrete with the four-step loss (the tenth session's
+# stages), continuous with a two-step loss (the eighth session's). Each image model is its 200-sequence
+# run's (that run's GNN stage is not used). Discrete: the image model without the window (its run
+# predates it); continuous: seed 1 (seed 0 left one slot on no ball).
 # --starts 1: the shipped image models predate the starts (one run of --seed each).
 pretrained-pixel: $(STAMP)
 	for p in avoid-continuous avoid-discrete; do \
-	  $(VENV)/bin/billiards-env generate --preset $$p --train 200 --test 50 --out data/$$p-pixels -q; done
+	  $(VENV)/bin/billiards-env generate --preset $$p --train 200 --test 50 --out data/$$p-pixels -q; \
+	  $(VENV)/bin/billiards-env generate --preset $$p --train 1000 --test 50 --out data/$$p-pixels-1000 -q; done
 	$(VENV)/bin/billiards-env generate --preset avoid-discrete --train 200 --test 50 --ball-colors same \
 	  --out data/avoid-discrete-same-pixels -q
-	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels --out runs/pixel-avoid-discrete \
-	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 20 --steps-per-epoch 1000 --eval-windows 500 --threads 1 -q
+	$(VENV)/bin/billiards-env generate --preset avoid-discrete --train 1000 --test 50 --ball-colors same \
+	  --out data/avoid-discrete-same-pixels-1000 -q
+	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels --out runs/pixel-avoid-discrete-200 \
+	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 1 --steps-per-epoch 1 --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-same-pixels \
-	  --out runs/pixel-avoid-discrete-same --starts 1 --perception-steps 600 --eval-every 150 --epochs 20 --steps-per-epoch 1000 \
-	  --eval-windows 500 --threads 1 -q
+	  --out runs/pixel-avoid-discrete-same-200 --starts 1 --perception-steps 600 --eval-every 150 --epochs 1 \
+	  --steps-per-epoch 1 --eval-windows 500 --threads 1 -q
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels --out runs/pixel-avoid-continuous-200 \
 	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 1 --steps-per-epoch 1 --eval-windows 500 --seed 1 --threads 1 -q
-	$(VENV)/bin/billiards-env generate --preset avoid-continuous --train 1000 --test 50 \
-	  --out data/avoid-continuous-pixels-1000 -q
-	mkdir -p runs/pixel-avoid-continuous && cp -r runs/pixel-avoid-continuous-200/perception runs/pixel-avoid-continuous/
+	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
+	  mkdir -p runs/pixel-$$p && cp -r runs/pixel-$$p-200/perception runs/pixel-$$p/; done
+	for p in avoid-discrete avoid-discrete-same; do \
+	  $(VENV)/bin/gnn-agent train --model pixel --data data/$$p-pixels-1000 --out runs/pixel-$$p \
+	    --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q; done
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels-1000 --out runs/pixel-avoid-continuous \
 	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 2 --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \

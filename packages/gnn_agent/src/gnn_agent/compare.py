@@ -51,9 +51,9 @@ class Plan:
     baselines: bool = True
     #: PPO from pixels budgets (env steps; snapshots of one run, as ``ppo``)
     ppo_pixels: tuple[int, ...] = ()
-    #: pixel world model dataset sizes (frames = sequences x MAX_EPISODE_STEPS) and its training, as
-    #: `make pretrained-pixel` trains the shipped distinct-colour model: image-model steps, then GNN
-    #: epochs x steps on the inferred states
+    #: pixel world model dataset sizes (frames = sequences x MAX_EPISODE_STEPS) and its training: image-model
+    #: steps, then GNN epochs x steps (batch 128) on the states inferred from those frames (the shipped
+    #: distinct-colour model's recipe until its GNN stage moved to 1e5 frames, docs/pixels.md)
     pixel_frames: tuple[int, ...] = ()
     pixel_perception_steps: int = 500
     pixel_epochs: int = 20
