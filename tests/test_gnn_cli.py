@@ -94,6 +94,8 @@ def test_evaluate_on_six_balls_defaults_to_the_continuous_model(tmp_path):
     (["--noise", "-0.1"], "--noise: must be >= 0"),
     (["--seed", "-1"], "--seed: must be >= 0"),
     (["--hidden", "0"], "--hidden: must be >= 1"),
+    (["--fuse-positions", "2"], "--fuse-positions: must be <= 1"),
+    (["--fuse-velocities", "-0.5"], "--fuse-velocities: must be >= 0"),
 ])
 def test_train_refuses_bad_numbers_when_parsing(data_dir, tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as exit_:

@@ -178,9 +178,48 @@ def test_a_loss_that_is_not_finite_stops_the_run_with_a_clear_error(tiny_data, t
     assert all(torch.isfinite(t).all() for t in net.state_dict().values())
 
 
+def test_the_fused_rollout_feeds_each_step_the_prediction_moved_toward_the_window(tiny_data):
+    """Each step after the first starts from pred + gain (label - pred), the gains per component
+    (positions, velocities); the loss still scores every prediction against its label."""
+    w = Windows(datasets.load(tiny_data / "train.npz"))
+    net = small_net()
+    batch = w.sample(8, 3, torch.Generator().manual_seed(0))
+    s0, actions, targets, contacts = batch
+    cfg = TrainConfig(rollout=3, fuse_positions=0.9, fuse_velocities=0.5)
+    inputs, real_step = [], net.step
+
+    def step(state, action, contact=None):
+        inputs.append(state.detach().clone())
+        return real_step(state, action, contact)
+
+    net.step = step
+    with torch.no_grad():
+        loss = trainer.rollout_loss(net, batch, cfg)
+        preds = []
+        for k in range(3):
+            pred, _ = real_step(inputs[k], actions[:, k], contacts[:, k])
+            preds.append(pred)
+    assert torch.equal(inputs[0], s0)
+    gain = torch.tensor([0.9, 0.9, 0.5, 0.5])
+    for k in (1, 2):
+        torch.testing.assert_close(inputs[k], preds[k - 1] + gain * (targets[:, k - 1] - preds[k - 1]))
+        assert (inputs[k] - preds[k - 1]).abs().max() > 1e-3  # the fusion moved it
+    # gains of 1: every step starts from the label, so the loss is the mean of one-step losses
+    net.step = real_step
+    with torch.no_grad():
+        teacher = trainer.rollout_loss(net, batch, TrainConfig(rollout=3, fuse_positions=1, fuse_velocities=1))
+        starts = [s0, targets[:, 0], targets[:, 1]]
+        one_step = sum(trainer.rollout_loss(net, (starts[k], actions[:, k:k + 1], targets[:, k:k + 1],
+                                                  contacts[:, k:k + 1]), TrainConfig(rollout=1)) for k in range(3)) / 3
+        free = trainer.rollout_loss(net, batch, TrainConfig(rollout=3))
+    torch.testing.assert_close(teacher, one_step)
+    assert not torch.isclose(loss, free) and not torch.isclose(teacher, free)
+
+
 @pytest.mark.parametrize(("field", "value"), [("threads", -1), ("threads", 0), ("device", "foo"), ("max_minutes", -1.0),
                                               ("lr", 1e30), ("lr", float("nan")), ("seed", -1), ("hidden", 10**6),
-                                              ("contact_weight", float("inf"))])
+                                              ("contact_weight", float("inf")), ("fuse_positions", 1.5),
+                                              ("fuse_velocities", -0.1), ("fuse_velocities", float("nan"))])
 def test_train_config_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=field if field != "device" else "cpu, cuda"):
         TrainConfig(**{field: value}).validate()

@@ -74,6 +74,14 @@ positive_float = _finite_from(0.0, True, "A finite number > 0.")
 nonnegative_float = _finite_from(0.0, False, "A finite number >= 0.")
 
 
+def unit_float(text: str) -> float:
+    """A number in [0, 1]."""
+    value = nonnegative_float(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be <= 1, got {value}")
+    return value
+
+
 #: a learning rate above this diverges at once with Adam
 MAX_LEARNING_RATE = 1.0
 

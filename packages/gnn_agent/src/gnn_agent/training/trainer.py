@@ -3,7 +3,11 @@
 Loss: a K-step rollout from a window's first state with the recorded actions,
 feeding predictions back in; per step, the squared state error in the loss's
 units (:meth:`InteractionNetwork.loss_scale`) plus the contact BCE, averaged
-over the K steps. Learning rate: cosine decay over the planned steps to
+over the K steps. With ``fuse_positions`` / ``fuse_velocities`` above 0 the state
+fed to the next step is the prediction moved toward the window's state by those
+fractions (STOVE's fusion of the dynamics' prediction with the observed state;
+docs/pixels.md, "Dynamics"): for windows of inferred states, whose velocities
+are noisy labels. Learning rate: cosine decay over the planned steps to
 ``LR_FLOOR`` of the peak, a function of the global step alone, so a resumed run
 follows the same schedule. Batches of step k come from a generator seeded with
 (seed, k), and the metrics rows travel in the checkpoint, so ``--resume``
@@ -39,6 +43,7 @@ from ..options import (
     option,
     positive_float,
     positive_int,
+    unit_float,
 )
 from ..storage import atomic_write, save_figure, write_gif
 from .checkpoint import CheckpointError, load_first, load_optimizer, save_checkpoint
@@ -73,6 +78,10 @@ class TrainConfig:
                                   "checkpoint", positive_int)
     batch_size: int = option(128, "training windows per step", positive_int)
     rollout: int = option(4, "steps of the multi-step rollout loss", positive_int)
+    fuse_positions: float = option(0.0, "fraction by which each rollout step's predicted positions move toward "
+                                   "the window's before the next step (0: the free rollout, 1: the labels)",
+                                   unit_float)
+    fuse_velocities: float = option(0.0, "the same for the velocities", unit_float)
     noise: float = option(0.0, "input noise, in units of the loss's std", nonnegative_float)
     lr: float = option(2e-3, f"peak learning rate (cosine decay to {LR_FLOOR} of it)", learning_rate)
     hidden: int = option(128, "width of the network's layers", hidden_width)
@@ -95,6 +104,10 @@ class TrainConfig:
             raise ValueError(f"hidden must be <= {MAX_HIDDEN}, got {self.hidden}")
         if not (0 < self.lr <= 1 and math.isfinite(self.lr)):
             raise ValueError(f"lr must be in (0, 1], got {self.lr}")
+        for name in ("fuse_positions", "fuse_velocities"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
         for name in ("noise", "contact_weight"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
@@ -135,11 +148,14 @@ def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Ge
     std = net.loss_scale(s0.shape[1])
     if cfg.noise > 0:
         s0 = s0 + cfg.noise * std * torch.randn(s0.shape, generator=gen).to(s0.device)
+    fuse = cfg.fuse_positions > 0 or cfg.fuse_velocities > 0
+    gain = torch.tensor([cfg.fuse_positions] * 2 + [cfg.fuse_velocities] * 2).to(s0)
     s, loss_state, loss_contact = s0, 0.0, 0.0
     for k in range(actions.shape[1]):
-        s, log_nc = net.step(s, actions[:, k], contacts[:, k])
-        loss_state = loss_state + (((s - targets[:, k]) / std) ** 2).mean()
+        pred, log_nc = net.step(s, actions[:, k], contacts[:, k])
+        loss_state = loss_state + (((pred - targets[:, k]) / std) ** 2).mean()
         loss_contact = loss_contact + contact_bce(log_nc, contacts[:, k])
+        s = pred + gain * (targets[:, k] - pred) if fuse else pred
     k = actions.shape[1]
     return (loss_state + cfg.contact_weight * loss_contact) / k
 
