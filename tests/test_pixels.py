@@ -240,7 +240,7 @@ def test_velocity_step_unfolds_only_toward_a_wall_the_ball_was_heading_for():
     estimate is wrong (+1.632, after a misread collision) must get its finite difference back, not
     the low wall's unfolding (x_t + x_{t-1} - 2 r = 1.792, which the wrong estimate flies to): the
     ball was not heading for that wall. Before this rule such an estimate was kept step after step,
-    growing by 0.17 a step (docs/pixels.md, "The wall-unfolding fix")."""
+    growing by 0.17 a step (docs/pixels-log.md, "The wall-unfolding fix")."""
     from billiards_env import get_config
 
     cfg = get_config("avoid-continuous")  # radius 1, box 10
@@ -591,6 +591,23 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
     np.testing.assert_array_equal(a[0], b[0])
     with pytest.raises(ValueError, match="trained on 'distinct' ball colours"):
         make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
+    # a new GNN stage on the exported image model, copied in as perception/last.json (which has no
+    # metrics.csv beside it): the image model is reused as it is, and the run finishes
+    import shutil
+
+    from gnn_agent.training import TrainConfig
+    from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
+
+    (tmp_path / "again" / "perception").mkdir(parents=True)
+    for f in (tmp_path / "ship" / "tiny").glob("perception*"):
+        shutil.copy(f, tmp_path / "again" / "perception" / ("last.json" if f.suffix == ".json" else f.name))
+    logs = []
+    result = train_pixel(data, tmp_path / "again", PixelConfig(perception_steps=4, channels=4),
+                         TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1),
+                         resume=True, progress=False, gifs=0, log=logs.append)
+    assert any("skipping stage 1" in m for m in logs) and result["perception"] == {}
+    np.testing.assert_array_equal(load_pixel_model(tmp_path / "again").infer(frames.images[:1], frames.actions[:1])[0],
+                                  states)
 
 
 @pytest.mark.parametrize("version", [1, 2])

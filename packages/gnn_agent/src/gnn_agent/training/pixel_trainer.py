@@ -346,6 +346,6 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
         model = load_pixel_model(out)
         for i in range(min(gifs, test.images.shape[0])):
             write_pixel_gif(model, test, i, out / f"frames_{i}.gif")
-    with open(out / "perception" / "metrics.csv") as f:
-        rows = list(csv.DictReader(f))
+    metrics = out / "perception" / "metrics.csv"  # absent where perception/ is an exported image model
+    rows = list(csv.DictReader(metrics.read_text().splitlines())) if metrics.is_file() else []
     return {**result, "perception": rows[-1] if rows else {}}
