@@ -50,7 +50,8 @@ pretrained: $(STAMP)
 # The pretrained pixel models (docs/pixels.md; the shipped ones were trained by these settings): the image
 # model on 200 + 50 sequences with frames, then the GNN on the states it infers from 1000 sequences (the
 # state GNN's), batch 256, 40 x 1000 steps: discrete with the four-step loss (the tenth session's
-# stages), continuous with a two-step loss (the eighth session's). Each image model is its 200-sequence
+# stages), continuous with a four-step loss whose rollout is fused with the inferred states (positions 0.9,
+# velocities 0.5; the eleventh session's). Each image model is its 200-sequence
 # run's (that run's GNN stage is not used). Discrete: the image model without the window (its run
 # predates it); continuous: seed 1 (seed 0 left one slot on no ball).
 # --starts 1: the shipped image models predate the starts (one run of --seed each).
@@ -75,7 +76,8 @@ pretrained-pixel: $(STAMP)
 	  $(VENV)/bin/gnn-agent train --model pixel --data data/$$p-pixels-1000 --out runs/pixel-$$p \
 	    --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q; done
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels-1000 --out runs/pixel-avoid-continuous \
-	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 2 --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
+	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 4 --fuse-positions 0.9 --fuse-velocities 0.5 \
+	  --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pixel-$$p --name $$p; done
 
