@@ -148,14 +148,15 @@ def rollout_loss(net: InteractionNetwork, batch, cfg: TrainConfig, gen: torch.Ge
     std = net.loss_scale(s0.shape[1])
     if cfg.noise > 0:
         s0 = s0 + cfg.noise * std * torch.randn(s0.shape, generator=gen).to(s0.device)
-    fuse = cfg.fuse_positions > 0 or cfg.fuse_velocities > 0
-    gain = torch.tensor([cfg.fuse_positions] * 2 + [cfg.fuse_velocities] * 2).to(s0)
+    gain = None  # the free rollout; else the per-component fusion gains (positions, velocities)
+    if cfg.fuse_positions > 0 or cfg.fuse_velocities > 0:
+        gain = torch.tensor([cfg.fuse_positions] * 2 + [cfg.fuse_velocities] * 2).to(s0)
     s, loss_state, loss_contact = s0, 0.0, 0.0
     for k in range(actions.shape[1]):
         pred, log_nc = net.step(s, actions[:, k], contacts[:, k])
         loss_state = loss_state + (((pred - targets[:, k]) / std) ** 2).mean()
         loss_contact = loss_contact + contact_bce(log_nc, contacts[:, k])
-        s = pred + gain * (targets[:, k] - pred) if fuse else pred
+        s = pred if gain is None else pred + gain * (targets[:, k] - pred)
     k = actions.shape[1]
     return (loss_state + cfg.contact_weight * loss_contact) / k
 
