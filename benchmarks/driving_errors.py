@@ -1,4 +1,4 @@
-"""Where a vehicle GNN's 1-step error on the other vehicles is (docs/driving.md section 2).
+"""Where a vehicle GNN's 1-step error on the other vehicles is (docs/driving-log.md section 2).
 
     OMP_NUM_THREADS=1 python benchmarks/driving_errors.py reports/driving/highway/model.safetensors \
         data/driving/highway-test.npz

@@ -1,5 +1,5 @@
 """GNN-MPC planner settings on validation episodes, apart from the report's evaluation seeds
-(docs/driving.md section 3): choose here, then measure the choice once on the report's episodes.
+(docs/driving-log.md section 3.1): choose here, then measure the choice once on the report's episodes.
 
     OMP_NUM_THREADS=1 python benchmarks/driving_tuning.py intersection \
         reports/driving/intersection/model.safetensors 20 5:10 8:10 8:30

@@ -1,4 +1,4 @@
-"""World-model figures of vehicle-GNN training variants on one recording (docs/driving.md section 2.1).
+"""World-model figures of vehicle-GNN training variants on one recording (docs/driving-log.md section 2.1).
 
     OMP_NUM_THREADS=1 python benchmarks/driving_variants.py data/driving highway 1500 OUT \
         history=0,huber=0 history=1,huber=0,ego_history=1 history=1,ego_history=0

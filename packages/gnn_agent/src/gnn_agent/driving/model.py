@@ -26,7 +26,7 @@ flag where the previous row exists. In a rollout the previous state of step k + 
 the model's own prediction of step k. The ego's own node reads none of it unless
 ``ego_history``: trained on sticky random actions, where the last action predicts the
 next, a model whose ego saw its own last step predicted the ego better but planned
-worse (docs/driving.md section 2).
+worse (docs/driving-log.md section 2.1).
 
 Intent (``intent=True``, off by default; docs/driving.md section 2.2): rows of 9 columns, the
 Kinematics rows and each vehicle's ``cos_d, sin_d`` (the direction to the end of its planned
