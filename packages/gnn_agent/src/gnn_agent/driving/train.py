@@ -1,4 +1,5 @@
-"""Training and the world-model figures of the driving GNN (docs/driving.md section 2).
+"""Training and the world-model figures of the driving GNN (docs/driving.md section 2; the figures
+themselves: docs/driving-log.md section 2).
 
 The loss unrolls the network for ``unroll`` steps from each window's first state
 on its own predictions (open loop, as a planner uses it) and measures every present
