@@ -547,7 +547,8 @@ def test_the_model_reads_the_previous_rows_and_a_rollout_feeds_its_own_predictio
     ego_road = s[:, :, 0, 1:3]
     np.testing.assert_allclose(pos[:, :, 0], ego_road, atol=1e-3)
     np.testing.assert_allclose(pos[:, :, 1:], s[:, :, 1:, 1:3] + ego_road[:, :, None], atol=1e-3)
-    # the ego's own node reads no history unless ego_history (it made the planner worse: docs/driving-log.md section 2.1)
+    # the ego's own node reads no history unless ego_history (it made the planner worse:
+    # docs/driving-log.md section 2.1)
     frame, mask, origin = rows_to_frame(torch.as_tensor(rows, dtype=torch.float32))
     prev_frame = frame.clone()
     prev_frame[..., 2] -= 1.0  # every vehicle 1 m/s slower a step ago

@@ -11,10 +11,11 @@ where r_t is the env's reward of a crash-free step computed from the predicted e
 row (highway: speed and right-lane terms, normalized as highway-env does;
 intersection: the speed term) and ``crash_cost`` stands for the episode the crash
 ends (highway-env terminates at a crash). Two optional terms, off by default
-(docs/driving.md section 3; measured in docs/driving-log.md section 3.1): ``progress_reward`` adds to r_t the ego's progress
-along its route in the step as a fraction of a step at the scene's top speed (the
-ego follows its route, its meta-actions set only its speed, so the progress is its
-predicted speed times the step); ``arrival_reward`` (intersection) adds a bonus at
+(docs/driving.md section 3; measured in docs/driving-log.md section 3.1):
+``progress_reward`` adds to r_t the ego's progress along its route in the step as a
+fraction of a step at the scene's top speed (the ego follows its route, its
+meta-actions set only its speed, so the progress is its predicted speed times the
+step); ``arrival_reward`` (intersection) adds a bonus at
 the first predicted step in which the ego has arrived by highway-env's rule (on an
 exit lane, 25 m or more past its start), and counts nothing after it, as the
 episode ends there. The planner is the package's CEM
