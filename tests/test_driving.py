@@ -393,6 +393,35 @@ def test_compare_scene_highway_writes_the_driving_report_and_a_rerun_does_not_re
     assert json.loads((out / "rows.json").read_text())["rows"] == rows
 
 
+@needs_highway
+def test_compare_trains_the_width_and_unroll_it_is_given_and_reports_a_cut_by_the_time_cap(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent import cli
+    from gnn_agent.driving import report
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    seen = []
+    real = train.train
+    monkeypatch.setattr(train, "train", lambda w, cfg, log=None: seen.append(cfg) or real(w, cfg, log=log))
+    argv = ["compare", "--scene", "highway", "--out", str(tmp_path), "--transitions", "40", "--test-transitions", "20",
+            "--train-steps", "5", "--episodes", "1", "--methods", "idle", "--hidden", "16", "--unroll", "3"]
+    assert cli.main([*argv, "--train-seconds", "1e-9"]) == 0  # the cap stops the run after its first step
+    assert (seen[-1].hidden, seen[-1].unroll, seen[-1].max_seconds) == (16, 3, 1e-9)
+    assert load_model(tmp_path / "model.safetensors").net.config.hidden == 16
+    assert json.loads((tmp_path / "rows.json").read_text())["steps_trained"] == 1
+    assert "1 (cut from 5 by --train-seconds 1e-09) GNN training steps (hidden 16, loss unrolled over 3)" in (
+        tmp_path / "report.md").read_text()
+    assert cli.main(argv) == 0  # another cap is another model: retrained, and this time not cut
+    assert len(seen) == 2 and seen[-1].max_seconds == train.TrainConfig.max_seconds
+    assert json.loads((tmp_path / "rows.json").read_text())["steps_trained"] == 5
+    assert "5 GNN training steps (hidden 16, loss unrolled over 3)" in (tmp_path / "report.md").read_text()
+    s = report.Settings()  # one source of truth: the trainer's defaults
+    assert (s.hidden, s.unroll, s.train_seconds) == (train.TrainConfig.hidden, train.TrainConfig.unroll,
+                                                     train.TrainConfig.max_seconds)
+
+
 def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path, capsys):
     from gnn_agent import cli, compare
 

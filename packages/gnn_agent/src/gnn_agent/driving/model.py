@@ -436,6 +436,8 @@ def save_model(net: VehicleGNN, path, extra: dict[str, Any] | None = None) -> No
 
     from ..storage import atomic_write
 
+    if getattr(net, "steps_trained", None) is not None:  # driving.train's record of the steps it ran
+        extra = {"steps_trained": net.steps_trained, **(extra or {})}
     meta = {"format": FORMAT, "config": json.dumps(net.config.to_dict()), "extra": json.dumps(extra or {})}
     atomic_write(path, save({k: v.contiguous() for k, v in net.state_dict().items()}, metadata=meta))
 
@@ -456,4 +458,5 @@ def load_model(path) -> DrivingWorldModel:
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iteration)
     net = VehicleGNN(DrivingModelConfig.from_dict(json.loads(meta["config"])))
     net.load_state_dict(tensors)
+    net.steps_trained = json.loads(meta.get("extra", "{}")).get("steps_trained")  # None in older files
     return DrivingWorldModel(net)

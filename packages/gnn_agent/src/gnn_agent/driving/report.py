@@ -27,7 +27,7 @@ import numpy as np
 from billiards_env.arguments import ArgumentParser
 
 from ..extras import require
-from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_int
+from ..options import add_options, from_args, nonnegative_float, nonnegative_int, option, positive_float, positive_int
 from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
 from . import baselines, data, multi, train
@@ -81,6 +81,11 @@ class Settings:
                               positive_int)
     test_transitions: int = option(2_000, "test transitions recorded for the world-model figures", positive_int)
     train_steps: int = option(2_000, "GNN training steps", positive_int)
+    hidden: int = option(train.TrainConfig.hidden, "width of the GNN's MLPs", positive_int)
+    unroll: int = option(train.TrainConfig.unroll, "steps the training loss unrolls the GNN on its own predictions",
+                         positive_int)
+    train_seconds: float = option(train.TrainConfig.max_seconds, "wall-clock cap of the GNN training; a run it cuts "
+                                  "short says so in the report", positive_float)
     episodes: int = option(50, f"evaluation episodes per method, seeds {EVAL_SEED}..", positive_int)
     horizon: int = option(5, "MPC planning horizon (steps)", positive_int)
     population: int = option(64, "CEM candidates per iteration", positive_int)
@@ -193,7 +198,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
                                           "format": data.FORMAT, **on},
         lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED, intent=cfg.intent), data.load, data.save))
     log(f"{s.name}: {len(train_w)} train / {len(test_w)} test windows")
-    tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent)
+    tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent, hidden=cfg.hidden,
+                             unroll=cfg.unroll, max_seconds=cfg.train_seconds)
     train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
     model = timed("train", lambda: _stage(
         out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
@@ -252,7 +258,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         gif = run_episode(s.name, policy, EVAL_SEED, record=True)
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
     result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "pair_rows": pair_rows,
-              "timings_s": timings,
+              "steps_trained": model.steps_trained, "timings_s": timings,
               "seconds": round(time.perf_counter() - t0, 1), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
     write_json(out / "rows.json", result)
     if rows:
@@ -286,6 +292,14 @@ def _plot(rows: list[dict], path: Path, s) -> None:
     save_figure(fig, path)
 
 
+def _steps(result: dict) -> str:
+    """The GNN's training steps, and the cut where ``--train-seconds`` stopped the run early."""
+    planned, run = result["settings"]["train_steps"], result.get("steps_trained")
+    if run is None or run == planned:
+        return str(planned)
+    return f"{run} (cut from {planned} by --train-seconds {result['settings']['train_seconds']:g})"
+
+
 def _markdown(result: dict, gif: bool) -> str:
     s, cfg, m = result["scene"], result["settings"], result["metrics"]
     continuous = scene(s["name"]).continuous
@@ -293,8 +307,8 @@ def _markdown(result: dict, gif: bool) -> str:
              f"{cfg['transitions']} training transitions ("
              + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
                 if continuous else "sticky random actions")
-             + f"), {cfg['train_steps']} training "
-             f"steps; {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
+             + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "
+             f"{cfg['unroll']}); {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all."
              + (" Intent on: every row has highway-env's observe_intentions columns (cos_d, sin_d), which the GNN "
                 "reads and GNN-MPC observes; the default env does not show them." if cfg.get("intent") else ""), "",

@@ -177,6 +177,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     k = min(cfg.unroll, windows.actions.shape[1])
     start = time.perf_counter()
     net.train()
+    net.steps_trained = 0  # the steps run, fewer than cfg.steps where max_seconds cut the run (kept by save_model)
     for step in range(cfg.steps):
         for group in opt.param_groups:
             group["lr"] = cfg.lr * 0.5 * (1 + math.cos(math.pi * step / cfg.steps))
@@ -190,6 +191,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
         opt.step()
+        net.steps_trained = step + 1
         if log and (step % 250 == 0 or step == cfg.steps - 1):
             log(f"step {step}: state {state.item():.4f} collision {bce.item():.4f}")
         if time.perf_counter() - start > cfg.max_seconds:
