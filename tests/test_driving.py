@@ -417,6 +417,8 @@ def test_compare_trains_the_width_and_unroll_it_is_given_and_reports_a_cut_by_th
     assert len(seen) == 2 and seen[-1].max_seconds == train.TrainConfig.max_seconds
     assert json.loads((tmp_path / "rows.json").read_text())["steps_trained"] == 5
     assert "5 GNN training steps (hidden 16, loss unrolled over 3)" in (tmp_path / "report.md").read_text()
+    with pytest.raises(ValueError, match="--unroll 6: the recorded windows have 5 steps"):
+        report.run(report.Settings(unroll=6), tmp_path)
     s = report.Settings()  # one source of truth: the trainer's defaults
     assert (s.hidden, s.unroll, s.train_seconds) == (train.TrainConfig.hidden, train.TrainConfig.unroll,
                                                      train.TrainConfig.max_seconds)

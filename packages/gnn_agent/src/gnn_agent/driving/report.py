@@ -82,8 +82,8 @@ class Settings:
     test_transitions: int = option(2_000, "test transitions recorded for the world-model figures", positive_int)
     train_steps: int = option(2_000, "GNN training steps", positive_int)
     hidden: int = option(train.TrainConfig.hidden, "width of the GNN's MLPs", positive_int)
-    unroll: int = option(train.TrainConfig.unroll, "steps the training loss unrolls the GNN on its own predictions",
-                         positive_int)
+    unroll: int = option(train.TrainConfig.unroll, "steps the training loss unrolls the GNN on its own predictions "
+                         f"(at most {data.HORIZON}, the recorded windows' length)", positive_int)
     train_seconds: float = option(train.TrainConfig.max_seconds, "wall-clock cap of the GNN training; a run it cuts "
                                   "short says so in the report", positive_float)
     episodes: int = option(50, f"evaluation episodes per method, seeds {EVAL_SEED}..", positive_int)
@@ -163,6 +163,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     s, cfg = scene(settings.scene), settings
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
+    if cfg.unroll > data.HORIZON:
+        raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
     if cfg.arrival_reward and s.name != "intersection":
         raise ValueError(f"--arrival-reward is for --scene intersection (the scene with exits), not {s.name}")
     if s.continuous:  # DQN has no continuous form; the oracle's candidates are meta-actions
