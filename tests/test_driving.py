@@ -407,12 +407,17 @@ def test_compare_trains_the_width_and_unroll_it_is_given_and_reports_a_cut_by_th
     monkeypatch.setattr(train, "train", lambda w, cfg, log=None: seen.append(cfg) or real(w, cfg, log=log))
     argv = ["compare", "--scene", "highway", "--out", str(tmp_path), "--transitions", "40", "--test-transitions", "20",
             "--train-steps", "5", "--episodes", "1", "--methods", "idle", "--hidden", "16", "--unroll", "3"]
+    cut = "1 (cut from 5 by --train-seconds 1e-09) GNN training steps (hidden 16, loss unrolled over 3)"
     assert cli.main([*argv, "--train-seconds", "1e-9"]) == 0  # the cap stops the run after its first step
     assert (seen[-1].hidden, seen[-1].unroll, seen[-1].max_seconds) == (16, 3, 1e-9)
-    assert load_model(tmp_path / "model.safetensors").net.config.hidden == 16
-    assert json.loads((tmp_path / "rows.json").read_text())["steps_trained"] == 1
-    assert "1 (cut from 5 by --train-seconds 1e-09) GNN training steps (hidden 16, loss unrolled over 3)" in (
-        tmp_path / "report.md").read_text()
+    net = load_model(tmp_path / "model.safetensors").net
+    assert (net.config.hidden, net.steps_trained) == (16, 1)  # the file keeps the steps run
+    first = json.loads((tmp_path / "rows.json").read_text())
+    assert first["steps_trained"] == 1 and cut in (tmp_path / "report.md").read_text()
+    assert cli.main([*argv, "--train-seconds", "1e-9"]) == 0  # a rerun reuses the cut model and still says so
+    again = json.loads((tmp_path / "rows.json").read_text())
+    assert len(seen) == 1 and again["steps_trained"] == 1 and cut in (tmp_path / "report.md").read_text()
+    assert again["timings_s"] == first["timings_s"] and "train" in first["timings_s"]  # the stages' times kept
     assert cli.main(argv) == 0  # another cap is another model: retrained, and this time not cut
     assert len(seen) == 2 and seen[-1].max_seconds == train.TrainConfig.max_seconds
     assert json.loads((tmp_path / "rows.json").read_text())["steps_trained"] == 5

@@ -7,7 +7,8 @@ against constant velocity on a test recording, evaluates random, always-IDLE, SB
 ``--pair-episodes``, two cars planning with the GNN (driving.multi); it writes ``report.md``
 (tables with 95% intervals), ``rows.json``, ``returns.png`` and a GIF of one GNN-MPC episode.
 Every stage is kept in the output folder (recordings, ``model.safetensors``, the SB3 weights,
-``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun. The keys of the
+``episodes-METHOD.json``) with the settings it was made with, and reused by a rerun; ``timings.json`` keeps
+the seconds each stage took when it was made. The keys of the
 model, the SB3 weights and the episodes name the scene, so one output folder given to two scenes
 makes each its own (the recordings' file names carry the scene).
 """
@@ -84,8 +85,9 @@ class Settings:
     hidden: int = option(train.TrainConfig.hidden, "width of the GNN's MLPs", positive_int)
     unroll: int = option(train.TrainConfig.unroll, "steps the training loss unrolls the GNN on its own predictions "
                          f"(at most {data.HORIZON}, the recorded windows' length)", positive_int)
-    train_seconds: float = option(train.TrainConfig.max_seconds, "wall-clock cap of the GNN training; a run it cuts "
-                                  "short says so in the report", positive_float)
+    train_seconds: float = option(train.TrainConfig.max_seconds, "wall-clock cap of the GNN training in seconds; a "
+                                  "run it cuts short says so in the report (the cap is in the model's key: another "
+                                  "value retrains)", positive_float)
     episodes: int = option(50, f"evaluation episodes per method, seeds {EVAL_SEED}..", positive_int)
     horizon: int = option(5, "MPC planning horizon (steps)", positive_int)
     population: int = option(64, "CEM candidates per iteration", positive_int)
@@ -115,14 +117,17 @@ class Settings:
         return list(dict.fromkeys(out))
 
 
-def _stage(path: Path, key: dict, make, load, save):
-    """Reuse ``path`` if its sidecar key matches, else make and save it."""
+def _stage(path: Path, key: dict, make, load, save, note=None):
+    """Reuse ``path`` if its sidecar key matches, else make and save it (and ``note(seconds)`` it took)."""
     key_path = path.with_name(path.name + ".key.json")
     if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
         return load(path)
+    start = time.perf_counter()
     obj = make()
     save(obj, path)
     write_json(key_path, key)
+    if note:
+        note(time.perf_counter() - start)
     return obj
 
 
@@ -136,26 +141,19 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
             "idle": lambda: ConstantDriver(s.idle_action())}[method]()
 
 
-def _episodes(path: Path, key: dict, cls, timings: dict, make) -> list:
+def _episodes(path: Path, key: dict, cls, note, make) -> list:
     """The episodes in ``path`` if its sidecar key matches, else ``make()``'s, saved with the key."""
-    key_path = path.with_name(path.name + ".key.json")
-    if path.exists() and key_path.exists() and json.loads(key_path.read_text()) == key:
-        return [cls(**e) for e in json.loads(path.read_text())]
-    start = time.perf_counter()
-    episodes = make()
-    timings[path.stem] = round(time.perf_counter() - start, 1)
-    write_json(path, [asdict(e) for e in episodes])
-    write_json(key_path, key)
-    return episodes
+    return _stage(path, key, make, lambda p: [cls(**e) for e in json.loads(p.read_text())],
+                  lambda episodes, p: write_json(p, [asdict(e) for e in episodes]), note)
 
 
-def _baseline(out: Path, name: str, algo: str, steps: int, seed: int):
+def _baseline(out: Path, name: str, algo: str, steps: int, seed: int, note=None):
     """An SB3 baseline trained (or reloaded) and the path of its weights."""
     weights = out / f"{algo}-{steps}.safetensors"
     key = {"scene": name, "algo": algo, "steps": steps, "seed": seed,
            "hyperparameters": baselines.hyperparameters(algo, steps)}
     model = _stage(weights, key, lambda: baselines.train(algo, name, steps, seed=seed),
-                   lambda p: baselines.load(algo, name, steps, p, seed=seed), baselines.save)
+                   lambda p: baselines.load(algo, name, steps, p, seed=seed), baselines.save, note)
     return model, weights
 
 
@@ -180,35 +178,40 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     src = Path(data_dir) if data_dir else out
     src.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    timings: dict[str, float] = {}
+    # the seconds each stage took when it was made, kept in the folder so that a rerun that reuses a stage
+    # still reports its time (and an interrupted run keeps those of the stages it finished)
+    timings_path = out / "timings.json"
+    timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.exists() else {}
 
-    def timed(name, fn):
-        start = time.perf_counter()
-        value = fn()
-        timings[name] = round(time.perf_counter() - start, 1)
-        return value
+    def note(name):
+        def record(seconds):
+            timings[name] = round(seconds, 1)
+            write_json(timings_path, timings)
+        return record
 
     # the recordings with intent are other files (the same seeds, two more columns); the keys name it only where on,
     # so that the recordings and models without it keep theirs
     tag, on = ("-intent", {"intent": True}) if cfg.intent else ("", {})
-    train_w = timed("record_train", lambda: _stage(
+    train_w = _stage(
         src / f"{s.name}{tag}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT,
                                            **on},
-        lambda: data.record(s.name, cfg.transitions, seed=cfg.seed, intent=cfg.intent), data.load, data.save))
-    test_w = timed("record_test", lambda: _stage(
+        lambda: data.record(s.name, cfg.transitions, seed=cfg.seed, intent=cfg.intent), data.load, data.save,
+        note("record_train"))
+    test_w = _stage(
         src / f"{s.name}{tag}-test.npz", {"transitions": cfg.test_transitions, "seed": TEST_SEED,
                                           "format": data.FORMAT, **on},
-        lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED, intent=cfg.intent), data.load, data.save))
+        lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED, intent=cfg.intent), data.load, data.save,
+        note("record_test"))
     log(f"{s.name}: {len(train_w)} train / {len(test_w)} test windows")
     tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent, hidden=cfg.hidden,
                              unroll=cfg.unroll, max_seconds=cfg.train_seconds)
     train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
-    model = timed("train", lambda: _stage(
+    model = _stage(
         out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
                                     "seed": cfg.seed},
         lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
-        lambda net, p: save_model(net, p)))
-    metrics = timed("metrics", lambda: train.evaluate(model, test_w))
+        lambda net, p: save_model(net, p), note("train"))
+    metrics = train.evaluate(model, test_w)
     log("world model: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                                     for k, v in metrics.items()))
     from .model import DrivingWorldModel
@@ -225,7 +228,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         env = None
         baseline = baselines.parse(method, cfg.transitions)
         if baseline:
-            sb3, weights = timed(f"train_{method}", lambda b=baseline: _baseline(out, s.name, *b, cfg.seed))
+            sb3, weights = _baseline(out, s.name, *baseline, cfg.seed, note(f"train_{method}"))
             policy, env = baselines.SB3Driver(sb3), baselines.make_env(s.name)
             key.update(weights=sha256_file(weights))
         else:
@@ -234,7 +237,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
                 key.update(mpc_key)
             if method == "oracle":
                 key.update(depth=cfg.oracle_depth, crash_cost=cfg.crash_cost)
-        episodes = _episodes(out / f"episodes-{method}.json", key, Episode, timings, lambda p=policy, e=env: [
+        episodes = _episodes(out / f"episodes-{method}.json", key, Episode, note(f"episodes-{method}"),
+                             lambda p=policy, e=env: [
             run_episode(s.name, p, EVAL_SEED + i, env=e) for i in range(cfg.episodes)])
         if env is not None:
             env.close()
@@ -248,7 +252,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
             if method == "gnn-mpc":
                 key.update(mpc_key)
-            episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode, timings, lambda m=method: [
+            episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode,
+                                 note(f"pair-episodes-{method}"), lambda m=method: [
                 multi.run_episode([_driver(m, s, world, cem, cfg) for _ in range(2)], EVAL_SEED + i)
                 for i in range(cfg.pair_episodes)])
             row = multi.summarize(method, episodes)
@@ -297,7 +302,9 @@ def _plot(rows: list[dict], path: Path, s) -> None:
 def _steps(result: dict) -> str:
     """The GNN's training steps, and the cut where ``--train-seconds`` stopped the run early."""
     planned, run = result["settings"]["train_steps"], result.get("steps_trained")
-    if run is None or run == planned:
+    if run is None:  # a model file written before the trainer recorded it
+        return f"{planned} (steps run not recorded)"
+    if run == planned:
         return str(planned)
     return f"{run} (cut from {planned} by --train-seconds {result['settings']['train_seconds']:g})"
 
@@ -358,7 +365,8 @@ def _markdown(result: dict, gif: bool) -> str:
     lines += ["", "![returns](returns.png)", ""]
     if gif:
         lines += ["One GNN-MPC episode (seed 10000):", "", "![gnn-mpc](gnn-mpc.gif)", ""]
-    lines += ["Timings (s): " + ", ".join(f"{k} {v}" for k, v in result["timings_s"].items()), ""]
+    lines += ["Seconds each stage took when it was made (a rerun reuses and keeps them): "
+              + ", ".join(f"{k} {v}" for k, v in result["timings_s"].items()), ""]
     return "\n".join(lines)
 
 

@@ -196,7 +196,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
             log(f"step {step}: state {state.item():.4f} collision {bce.item():.4f}")
         if time.perf_counter() - start > cfg.max_seconds:
             if log:
-                log(f"stopped after {cfg.max_seconds:.0f} s at step {step}")
+                log(f"stopped by the {cfg.max_seconds:g} s cap after {step + 1} of {cfg.steps} steps")
             break
     return net.eval()
 
