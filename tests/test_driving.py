@@ -438,6 +438,10 @@ def test_compare_without_scene_is_the_billiards_comparison(monkeypatch, tmp_path
     assert calls == [("reports/compare", {"quick": True, "seed": 0, "presets": compare.PRESETS, "plan": None})]
     assert cli.main(["compare", "--pixels"]) == 0
     assert calls[-1][1]["plan"] is compare.PIXELS
+    n = len(calls)
+    assert cli.main(["compare", "--hidden", "128", "--episodes", "50", "--data", "d"]) == 2  # 50: the default
+    assert "--hidden, --data: options of the driving comparison (--scene highway|" in capsys.readouterr().err
+    assert len(calls) == n  # nothing ran
     assert cli.main(["compare", "--scene", "highway", "--full"]) == 2
     assert "--full, --pixels and --presets are options of the billiards comparison" in capsys.readouterr().err
     assert cli.main(["compare", "--scene", "highway", "--pair-episodes", "3", "--out", str(tmp_path / "h")]) == 2

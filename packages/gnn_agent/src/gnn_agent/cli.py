@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 
 from billiards_env import PRESETS, get_config
@@ -147,6 +148,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
         report.run(cfg, out, data_dir=args.data)
         print(f"report: {Path(out) / 'report.md'}")
         return 0
+    from .driving import report
+
+    default = asdict(report.Settings())
+    given = [f"--{k.replace('_', '-')}" for k, v in asdict(report.settings(args, scene=default["scene"],
+                                                                          seed=default["seed"])).items()
+             if v != default[k]] + (["--data"] if args.data else [])
+    if given:  # a driving option is not silently dropped by the billiards comparison
+        raise ValueError(f"{', '.join(given)}: options of the driving comparison (--scene "
+                         f"{'|'.join(sorted(report.SCENES))}), not of the billiards one")
     from .compare import PIXELS, PRESETS, run_compare
 
     out = args.out or "reports/compare"
