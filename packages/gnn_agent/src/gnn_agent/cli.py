@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import fields
 from pathlib import Path
 
 from billiards_env import PRESETS, get_config
@@ -137,9 +137,9 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    if args.scene != "billiards":  # a driving scene (docs/driving.md)
-        from .driving import report
+    from .driving import report  # the parser's driving options come from it (loads no highway-env)
 
+    if args.scene != "billiards":  # a driving scene (docs/driving.md)
         if args.full or args.pixels or args.presets is not None:
             raise ValueError("--full, --pixels and --presets are options of the billiards comparison, not of --scene "
                              f"{args.scene}")
@@ -148,12 +148,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         report.run(cfg, out, data_dir=args.data)
         print(f"report: {Path(out) / 'report.md'}")
         return 0
-    from .driving import report
-
-    default = asdict(report.Settings())
-    given = [f"--{k.replace('_', '-')}" for k, v in asdict(report.settings(args, scene=default["scene"],
-                                                                          seed=default["seed"])).items()
-             if v != default[k]] + (["--data"] if args.data else [])
+    default = report.Settings()
+    parsed = report.settings(args, scene=default.scene, seed=default.seed)
+    given = [f"--{f.name.replace('_', '-')}" for f in fields(report.Settings)
+             if getattr(parsed, f.name) != getattr(default, f.name)] + (["--data"] if args.data else [])
     if given:  # a driving option is not silently dropped by the billiards comparison
         raise ValueError(f"{', '.join(given)}: options of the driving comparison (--scene "
                          f"{'|'.join(sorted(report.SCENES))}), not of the billiards one")
