@@ -468,6 +468,103 @@ def test_each_controlled_vehicle_sees_its_own_rows(intent):
     env.close()
 
 
+def test_a_pinned_vehicle_follows_its_given_rows_and_the_others_and_the_collision_head_see_it():
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    model = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="highway", actions=5, absolute_axes=[1],
+                                                            absolute_scale=4.0, hidden=16)))
+    w = _accelerating_windows(2)
+    rows = with_previous(data.kinematics_rows(w.rows[:, 0]), data.kinematics_rows(w.prev))
+    actions = np.eye(5)[[[1, 3, 0], [1, 1, 1]]]
+    given = np.zeros((2, 3, 7))  # node 2 of sequence 0 drives straight at 5 m/s from 12 m ahead of the ego
+    start = w.rows[0, 0, 0, 1:3]
+    given[0, :, 0], given[0, :, 5] = 1.0, 1.0
+    given[0, :, 1] = start[0] + 12.0 + 5.0 * np.arange(1, 4)
+    given[0, :, 2], given[0, :, 3] = start[1], 5.0
+    free, p_free = model.rollout(rows, actions)
+    s, p = model.rollout(rows, actions, pinned=(np.array([2, -1]), given))
+    road = s[0, :, 2, 1:5] + s[0, :, 0, 1:5]  # back into road coordinates: others are relative to the ego
+    np.testing.assert_allclose(road, given[0, :, 1:5], atol=1e-4)
+    np.testing.assert_allclose(s[0, :, 2, 5:7], given[0, :, 5:7], atol=1e-6)
+    np.testing.assert_array_equal(s[0, 1:, 2, 7:], s[0, :-1, 2, :7])  # the next step's history is the pinned row
+    np.testing.assert_allclose(s[1], free[1], atol=1e-6)  # sequence 1 pins nothing
+    assert np.abs(s[0, 1:, 1, :7] - free[0, 1:, 1, :7]).max() > 1e-4  # the other vehicles react to it
+    assert np.abs(p[0, 1:] - p_free[0, 1:]).max() > 1e-7 and np.allclose(p[1], p_free[1])
+    with pytest.raises(ValueError, match="ego"):
+        model.rollout(rows, actions, pinned=(np.array([0, -1]), given))
+    with pytest.raises(ValueError, match="pinned"):
+        model.rollout(rows, actions, pinned=(np.array([2, -1]), given[:, :2]))
+
+
+def _sharing_pair(horizon: int = 3):
+    from gnn_agent.driving import multi
+    from gnn_agent.planning import CEMConfig
+
+    model = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1],
+                                                            absolute_scale=50.0, hidden=8)))
+    return model, multi.sharing_drivers(model, cem=CEMConfig(horizon=horizon, population=8, elites=2, iterations=1))
+
+
+def test_a_sharing_driver_finds_the_announcing_car_in_its_rows_and_takes_its_plan():
+    from gnn_agent.driving import multi
+
+    _, (first, second) = _sharing_pair()
+    plan = np.zeros((3, 7))  # the first car's announcement: its row now and after 1 and 2 steps
+    plan[:, 0], plan[:, 5] = 1.0, 1.0
+    plan[:, 1], plan[:, 3] = [10.0, 14.0, 18.0], 4.0
+    first.board.plans[0] = (0, plan)
+    obs = np.zeros((10, 7))
+    obs[0] = [1, -20.0, 3.0, 0.0, 5.0, 0.0, 1.0]  # the second car, in road coordinates
+    obs[1] = [1, 25.0, -3.0, 0, 0, 1, 0]  # another vehicle, relative to the ego (at 5, 0)
+    obs[2] = [1, 30.5, -3.0, 4.0, -5.0, 1, 0]  # the first car, 0.5 m from where it announced itself
+    index, rows = second.pinned(obs, 4)
+    assert index.tolist() == [2] and rows.shape == (1, 4, 7)
+    np.testing.assert_allclose(rows[0, :2], plan[1:])
+    np.testing.assert_allclose(rows[0, 2:, 1], [22.0, 26.0])  # past its end: constant velocity
+    assert first.pinned(obs, 4) is None  # a car does not read its own announcement
+    second.t = 1  # a step later the announcement's second row is where the first car should be now
+    obs[2, 1] = 29.5
+    assert second.pinned(obs, 4) is None  # 4.5 m from it: farther than MATCH_METRES
+    obs[2, 1] = 33.5
+    index, rows = second.pinned(obs, 2)
+    assert index.tolist() == [2] and rows[0, 0, 1] == 18.0
+    assert multi.MATCH_METRES == 4.0
+
+
+@needs_highway
+def test_sharing_drivers_announce_their_plans_and_plan_with_the_other_cars():
+    from gnn_agent.driving import multi
+    from gnn_agent.driving.adapter import absolute_rows
+
+    torch.set_num_threads(1)
+    model, drivers = _sharing_pair()
+    calls = []
+    plain = model.rollout
+
+    def rollout(states, actions, pinned=None):
+        calls.append((np.array(states), pinned))
+        return plain(states, actions, pinned=pinned)
+
+    model.rollout = rollout
+    env = multi.make_env()
+    obs, _ = env.reset(seed=10_000)
+    starts = [absolute_rows(o)[0] for o in obs]
+    ep = multi.run_episode(drivers, 10_000, env=env)
+    env.close()
+    assert ep.steps >= 1
+    for car, d in enumerate(drivers):
+        made, plan = d.board.plans[car]
+        assert made == ep.steps - 1 and plan.shape == (4, 7)
+    # the second car's first decision pins the first car's node, where the first car is
+    first_pins = [(st, pin) for st, pin in calls if np.allclose(st[0, 0, 1:3], starts[1][1:3]) and pin is not None]
+    assert first_pins, "the second car never planned with the first car's announced plan"
+    st, (index, rows) = first_pins[0]
+    node = absolute_rows(st[0, :, :7])[index[0]]
+    np.testing.assert_allclose(node[1:3], starts[0][1:3], atol=1e-3)
+    # the first car's first decision had nothing to read
+    assert all(pin is None for st, pin in calls if np.allclose(st[0, 0, 1:3], starts[0][1:3]))
+
+
 @needs_highway
 def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypatch):
     import json
@@ -477,9 +574,10 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
     torch.set_num_threads(1)
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
-                          population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3)
+                          population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3,
+                          pair_shared=True)
     result = report.run(cfg, tmp_path, log=lambda *_: None)
-    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc"]
+    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared"]
     for r in result["pair_rows"]:
         episodes = [multi.PairEpisode(**e) for e in
                     json.loads((tmp_path / f"pair-episodes-{r['method']}.json").read_text())]
@@ -487,7 +585,13 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
         assert r["car_crash_rate"] == sum(sum(e.crashed) for e in episodes) / 6
         assert r["pair_crash_rate"] == sum(any(e.crashed) for e in episodes) / 3
         assert all(1 <= e.steps <= 13 for e in episodes)  # 13 s at one decision per second
-    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in (tmp_path / "report.md").read_text()
+    text = (tmp_path / "report.md").read_text()
+    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in text and "| gnn-mpc-shared |" in text
+    key = json.loads((tmp_path / "pair-episodes-gnn-mpc-shared.json.key.json").read_text())
+    assert key["shared"] is True and "shared" not in json.loads(
+        (tmp_path / "pair-episodes-gnn-mpc.json.key.json").read_text())
+    with pytest.raises(ValueError, match="--pair-shared"):
+        report.run(report.Settings(scene="intersection", methods="idle", pair_episodes=3, pair_shared=True), tmp_path)
 
 
 def test_compare_scene_says_first_that_the_baselines_need_sb3(monkeypatch, tmp_path, capsys):

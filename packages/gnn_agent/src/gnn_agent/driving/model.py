@@ -354,7 +354,12 @@ class DrivingWorldModel:
     returns them alike: predicted step k's rows and, aligned, step k - 1's (the first state's
     rows for k = 0). A (B, n, 7) state is one with no previous step. A model with ``intent``
     takes rows of 9 columns instead of 7 (states (B, n, 9) or (B, n, 18)) and carries the first
-    state's intent columns to every predicted step."""
+    state's intent columns to every predicted step.
+
+    ``rollout(..., pinned=(index, rows))`` follows a given trajectory for one vehicle per sequence
+    instead of predicting it (driving.multi: the other controlled car's announced plan): ``index``
+    (B,) its node (-1: none; not the ego, 0), ``rows`` (B, >= H, 7) its Kinematics rows in road
+    coordinates at steps 1..H. The other vehicles and the collision head see it there, step by step."""
 
     any_n = True
 
@@ -394,7 +399,8 @@ class DrivingWorldModel:
         raise ValueError(f"states (B, n, {' or '.join(map(str, widths))}) expected, got rows of {width} columns")
 
     @torch.inference_mode()
-    def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rollout(self, states: np.ndarray, actions: np.ndarray,
+                pinned: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         states, actions = np.asarray(states), np.asarray(actions)
         row = self.config.row
         if states.ndim != 3 or actions.ndim != 3 or actions.shape[0] != states.shape[0] \
@@ -411,10 +417,14 @@ class DrivingWorldModel:
             prev = prev.float()
         frame, origin = frame.float(), origin.float()
         a = torch.as_tensor(actions, dtype=torch.float32)
+        pin_b, pin_n, pin_rows = self._pins(pinned, states.shape[0], states.shape[1], a.shape[1])
         out, probs = [], []
         last = rows[..., :row].float()
         for t in range(a.shape[1]):
             nxt, log_no = self.net.step(frame, mask, origin, a[:, t], prev, prev_mask, intent)
+            if len(pin_b):  # the pinned vehicles' given rows, in this step's coordinates
+                r = pin_rows[:, t]
+                nxt[pin_b, pin_n] = torch.cat([r[:, 1:3] - origin[pin_b], r[:, 3:ROW]], -1)
             now = frame_to_rows(nxt, mask, origin)
             if intent is not None:
                 now = torch.cat([now, intent * mask[..., None]], -1)
@@ -425,6 +435,22 @@ class DrivingWorldModel:
             frame, origin, prev = advance(frame, nxt, origin, mask)
             prev_mask = mask
         return torch.stack(out, 1).double().numpy(), torch.stack(probs, 1).double().numpy()
+
+    @staticmethod
+    def _pins(pinned, b: int, n: int, h: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``rollout``'s ``pinned`` -> (sequences, nodes, rows (P, H, 7) float) of the pinned vehicles."""
+        if pinned is None:
+            return torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), torch.zeros(0, h, ROW)
+        index, given = np.asarray(pinned[0]), np.asarray(pinned[1], dtype=np.float64)
+        if index.shape != (b,) or given.ndim != 3 or given.shape[0] != b or given.shape[1] < h \
+                or given.shape[2] < ROW:
+            raise ValueError(f"pinned: index ({b},) and rows ({b}, >= {h}, {ROW}) expected, got {index.shape} "
+                             f"and {given.shape}")
+        if ((index == 0) | (index >= n) | (index < -1)).any():
+            raise ValueError(f"pinned: node indices must be in 1..{n - 1} (-1: none); the ego (0) is planned")
+        pin_b = np.flatnonzero(index >= 0)
+        return (torch.as_tensor(pin_b), torch.as_tensor(index[pin_b]),
+                torch.as_tensor(given[pin_b, :h, :ROW], dtype=torch.float32))
 
 
 # ------------------------------------------------------------------ files

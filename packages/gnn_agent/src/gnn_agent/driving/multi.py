@@ -8,6 +8,17 @@ takes a tuple with one meta-action per car (SLOWER, IDLE, FASTER, as intersectio
 observation here is :func:`adapter.kinematics_config`'s rows around it, so the intersection's vehicle
 GNN plans for it from its own ego-centric graph, the other controlled car being one of its
 neighbours. The episode ends when either car crashes, when both have arrived, or at the time limit.
+
+Shared plans (:class:`SharingDriver`, docs/driving.md section 3.2): each car's GNN otherwise takes the
+other controlled car for one of highway-env's IDM drivers. With a :class:`PlanBoard` shared by the two
+drivers, each car announces, after every decision, its predicted trajectory under the plan it chose
+(the CEM's best sequence rolled out on its model), and the other car's rollouts follow that
+trajectory for the announcing car's node instead of predicting it (``DrivingWorldModel.rollout``'s
+``pinned``). The cars decide in turn within a step (the first from the south, then the second), so
+the second reads the first's announcement of this step and the first the second's of the step
+before, one step on (past its end: constant velocity). The announcing car is found in the reader's
+rows by position (the nearest present row within :data:`MATCH_METRES` of where the announcement
+puts it now); where none is, the reader plans as before.
 """
 
 from __future__ import annotations
@@ -19,12 +30,14 @@ from typing import Any
 import numpy as np
 
 from ..extras import require
-from .adapter import DEFAULT_INTENT, kinematics_config, scene
-from .mpc import mean_ci, wilson
+from .adapter import DEFAULT_INTENT, absolute_rows, kinematics_config, scene
+from .mpc import MPCDriver, mean_ci, wilson
 
 ENV_ID = "intersection-multi-agent-v0"
 #: the single-agent scene whose GNN, actions and cost the cars use
 SCENE = "intersection"
+#: how far (m) from where another car's announcement puts it now a row may be to be taken for that car
+MATCH_METRES = 4.0
 
 
 def make_env(intent: bool = DEFAULT_INTENT, **config: Any):
@@ -37,6 +50,81 @@ def make_env(intent: bool = DEFAULT_INTENT, **config: Any):
     s = scene(SCENE)
     obs = {"type": "MultiAgentObservation", "observation_config": kinematics_config(s.nodes, intent)}
     return gym.make(ENV_ID, config={"observation": obs, **dict(s.overrides), **config})
+
+
+class PlanBoard:
+    """The cars' latest announcements: car -> (the step it was made, rows (H + 1, 7) in road
+    coordinates: the car's row then and its predicted rows after each planned step)."""
+
+    def __init__(self) -> None:
+        self.plans: dict[int, tuple[int, np.ndarray]] = {}
+
+
+class SharingDriver(MPCDriver):
+    """:class:`~gnn_agent.driving.mpc.MPCDriver` of controlled car ``car`` that reads the other
+    cars' announced plans from ``board`` and announces its own (module docstring)."""
+
+    def __init__(self, model, name: str, board: PlanBoard, car: int, **kwargs: Any) -> None:
+        super().__init__(model, name, **kwargs)
+        self.model, self.board, self.car, self.t = model, board, car, 0
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self.board.plans.pop(self.car, None)
+        self.t = 0
+
+    def pinned(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The other car's announced rows over the next ``horizon`` steps and its node in ``obs``."""
+        rows = absolute_rows(np.asarray(obs, dtype=np.float64)[:, :7])
+        for other, (made, plan) in sorted(self.board.plans.items()):
+            ahead = self.t - made
+            if other == self.car or not 0 <= ahead < len(plan):
+                continue
+            dist = np.linalg.norm(rows[1:, 1:3] - plan[ahead, 1:3], axis=-1)
+            dist[rows[1:, 0] < 0.5] = np.inf
+            if not len(dist) or dist.min() > MATCH_METRES:
+                continue
+            future = list(plan[ahead + 1:ahead + 1 + horizon])
+            last = plan[-1]
+            while len(future) < horizon:  # past the announcement's end: constant velocity
+                last = np.concatenate([last[:1], last[1:3] + self.dt * last[3:5], last[3:]])
+                future.append(last)
+            return np.array([int(dist.argmin()) + 1]), np.stack(future)[None]
+        return None
+
+    def __call__(self, obs: np.ndarray):
+        state = self.state(obs)[None]
+        horizon = self.planner.cfg.horizon
+        pin = self.pinned(obs, horizon)
+        if pin is not None:
+            self.planner.model = _Pinned(self.model, pin)
+        try:
+            first = self.planner.plan(state)[0]
+        finally:
+            self.planner.model = self.model
+        pred, _ = self.model.rollout(state, self.planner.last_plan[:1], pinned=pin)
+        now = absolute_rows(np.asarray(obs, dtype=np.float64)[:, :7])[0]
+        self.board.plans[self.car] = (self.t, np.concatenate([now[None], pred[0, :, 0, :7]]))
+        self.t += 1
+        return int(np.argmax(first))
+
+
+class _Pinned:
+    """A model whose rollouts of B sequences all pin one vehicle (``pin`` for one sequence)."""
+
+    def __init__(self, model, pin: tuple[np.ndarray, np.ndarray]) -> None:
+        self.model, self.pin = model, pin
+
+    def rollout(self, states: np.ndarray, actions: np.ndarray):
+        b = len(states)
+        index, rows = self.pin
+        return self.model.rollout(states, actions, pinned=(np.repeat(index, b), np.repeat(rows, b, axis=0)))
+
+
+def sharing_drivers(model, cars: int = 2, **kwargs: Any) -> list[SharingDriver]:
+    """One :class:`SharingDriver` per controlled car on one board (``kwargs``: MPCDriver's)."""
+    board = PlanBoard()
+    return [SharingDriver(model, SCENE, board, car, **kwargs) for car in range(cars)]
 
 
 @dataclass

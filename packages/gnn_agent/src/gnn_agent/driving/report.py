@@ -101,6 +101,8 @@ class Settings:
                           method_names)
     pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
                                 "intersection only) for random, idle, gnn-mpc", nonnegative_int)
+    pair_shared: bool = option(False, "the two-car episodes also with shared plans (gnn-mpc-shared: each car's "
+                               "rollouts follow the other car's announced plan, driving.multi.SharingDriver)")
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
     intent: bool = option(DEFAULT_INTENT, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
@@ -141,6 +143,14 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
             "idle": lambda: ConstantDriver(s.idle_action())}[method]()
 
 
+def _pair_drivers(method: str, s, world, cem: CEMConfig, cfg: Settings) -> list:
+    """The two cars' policies of a pair method (``gnn-mpc-shared``: :func:`multi.sharing_drivers`)."""
+    if method == "gnn-mpc-shared":
+        return multi.sharing_drivers(world, cem=cem, crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward,
+                                     arrival_reward=cfg.arrival_reward)
+    return [_driver(method, s, world, cem, cfg) for _ in range(2)]
+
+
 def _episodes(path: Path, key: dict, cls, note, make) -> list:
     """The episodes in ``path`` if its sidecar key matches, else ``make()``'s, saved with the key."""
     return _stage(path, key, make, lambda p: [cls(**e) for e in json.loads(p.read_text())],
@@ -161,6 +171,9 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     s, cfg = scene(settings.scene), settings
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
+    if cfg.pair_shared and not (cfg.pair_episodes and "gnn-mpc" in cfg.method_list()):
+        raise ValueError("--pair-shared adds a row to the two-car episodes of gnn-mpc: pass --pair-episodes N "
+                         "and gnn-mpc among --methods")
     if cfg.unroll > data.HORIZON:
         raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
     if cfg.arrival_reward and s.name != "intersection":
@@ -248,13 +261,15 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             f"arrivals {row['arrival_rate']:.2f}, latency {row['latency_median_ms']:.1f} ms")
     pair_rows = []
     if cfg.pair_episodes and s.name == multi.SCENE:
-        for method in [m for m in cfg.method_list() if m in PAIR_METHODS]:
+        pair_methods = [m for m in cfg.method_list() if m in PAIR_METHODS]
+        pair_methods += ["gnn-mpc-shared"] if cfg.pair_shared else []
+        for method in pair_methods:
             key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
-            if method == "gnn-mpc":
-                key.update(mpc_key)
+            if method.startswith("gnn-mpc"):
+                key.update(mpc_key, **({"shared": True} if method == "gnn-mpc-shared" else {}))
             episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode,
                                  note(f"pair-episodes-{method}"), lambda m=method: [
-                multi.run_episode([_driver(m, s, world, cem, cfg) for _ in range(2)], EVAL_SEED + i)
+                multi.run_episode(_pair_drivers(m, s, world, cem, cfg), EVAL_SEED + i)
                 for i in range(cfg.pair_episodes)])
             row = multi.summarize(method, episodes)
             pair_rows.append(row)
@@ -347,7 +362,8 @@ def _markdown(result: dict, gif: bool) -> str:
     if result["pair_rows"]:
         lines += ["", f"## Two controlled vehicles ({multi.ENV_ID})", "",
                   f"{cfg['pair_episodes']} seeded episodes (seeds {EVAL_SEED}..); each car plans with the same GNN "
-                  "on its own ego-centric graph. The episode ends when either car crashes. Rates with Wilson 95% "
+                  "on its own ego-centric graph (gnn-mpc-shared: its rollouts follow the other car's announced "
+                  "plan). The episode ends when either car crashes. Rates with Wilson 95% "
                   "intervals; per car: over the 2 x episodes car-episodes.", "",
                   "| method | return (95% CI) | crash, either car | both arrived | crash rate per car | "
                   "arrival rate per car | steps | decision ms per car (median / p95) |",

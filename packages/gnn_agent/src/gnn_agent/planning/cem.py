@@ -165,4 +165,5 @@ class CEMPlanner:
             tail = np.zeros((k, n_keep, 1, self.dim))
         self._elites = self._shift(kept, tail)
         self.last_cost = best_cost
+        self.last_plan = best_seq  # (K, H, A): the sequences whose first actions are returned
         return best_seq[:, 0]
