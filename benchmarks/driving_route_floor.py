@@ -1,10 +1,10 @@
-"""How well can anything predict the intersection's other vehicles without their routes?
+"""How well can the intersection's other vehicles be predicted without their routes?
 (docs/driving-log.md section 2.3)
 
     OMP_NUM_THREADS=1 python benchmarks/driving_route_floor.py TEST.npz [MODEL.safetensors ...] \
         [--samples 12] [--known-samples 2] [--episodes N]
 
-A reference predictor that no model of the rows can beat on information: highway-env itself.
+A reference predictor with more information than the rows, the routes apart: highway-env itself.
 Each test episode of the recording (``data.record``'s seeds, meta ``seed`` + episode) is replayed
 with its recorded ego actions (the env is deterministic given the seed and the actions; every
 replayed state is checked against the recording's rows), and at each step the running env is
@@ -15,11 +15,12 @@ copied (``copy.deepcopy``, as the oracle does) and played forward with the recor
 - ``routes known``: ``--known-samples`` copies with the true routes and a fresh random generator (future
   spawns and the other draws redrawn): what the rest of the future's randomness leaves;
 - ``routes drawn``: ``--samples`` copies whose other vehicles that have not entered the junction
-  (still on an incoming lane ``o* -> ir*`` and steering along it) get a destination drawn as the env draws one (uniform
+  (still on an incoming lane ``o* -> ir*`` and steering along it) get a destination drawn as the env draws most (uniform
   over the three other exits) and a fresh random generator. A vehicle's route is not in the rows
   until it turns; everything else the copy knows is more than the rows show (each driver's IDM
-  parameters, vehicles outside the 10 nodes, the ego's own route), so this predictor has at least
-  the rows' information about the future.
+  parameters, vehicles outside the 10 nodes, the ego's own route), though it draws the routes from
+  the env's prior rather than from what a vehicle's past (its yields) shows of them: an estimate of
+  what the routes leave, not a strict bound on a model of the rows.
 
 Each predictor's position of a vehicle after k steps is the geometric median of its copies'
 positions (the point that minimizes the expected Euclidean error, the figure this measures, under
@@ -55,7 +56,7 @@ def geometric_median(points: np.ndarray, iterations: int = 50) -> np.ndarray:
 
 
 def redraw_routes(sim, rng: np.random.Generator) -> None:
-    """Every other vehicle still on an incoming lane gets a destination drawn as the env draws one."""
+    """Every other vehicle still on an incoming lane gets a destination drawn uniformly over the other three exits."""
     for v in sim.road.vehicles:
         if v in sim.controlled_vehicles or not hasattr(v, "plan_route_to"):
             continue
