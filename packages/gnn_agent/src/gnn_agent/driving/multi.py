@@ -82,7 +82,7 @@ class SharingDriver(MPCDriver):
                 continue
             dist = np.linalg.norm(rows[1:, 1:3] - plan[ahead, 1:3], axis=-1)
             dist[rows[1:, 0] < 0.5] = np.inf
-            if not len(dist) or dist.min() > MATCH_METRES:
+            if dist.min() > MATCH_METRES:
                 continue
             future = list(plan[ahead + 1:ahead + 1 + horizon])
             last = plan[-1]
@@ -103,8 +103,8 @@ class SharingDriver(MPCDriver):
         finally:
             self.planner.model = self.model
         pred, _ = self.model.rollout(state, self.planner.last_plan[:1], pinned=pin)
-        now = absolute_rows(np.asarray(obs, dtype=np.float64)[:, :7])[0]
-        self.board.plans[self.car] = (self.t, np.concatenate([now[None], pred[0, :, 0, :7]]))
+        now = np.asarray(obs, dtype=np.float64)[:1, :7]  # the ego's row is in road coordinates already
+        self.board.plans[self.car] = (self.t, np.concatenate([now, pred[0, :, 0, :7]]))
         self.t += 1
         return int(np.argmax(first))
 
