@@ -565,6 +565,84 @@ def test_sharing_drivers_announce_their_plans_and_plan_with_the_other_cars():
     assert all(pin is None for st, pin in calls if np.allclose(st[0, 0, 1:3], starts[0][1:3]))
 
 
+def test_a_joint_plan_scores_the_pair_and_splits_its_joint_actions():
+    from gnn_agent.driving import multi
+    from gnn_agent.planning import CEMConfig
+
+    model, _ = _sharing_pair()
+    d = multi.JointDriver(model, cem=CEMConfig(horizon=2, population=8, elites=2, iterations=1), crash_cost=10.0)
+    assert d.planner.spec.dim == 9 and d.planner.discrete
+    states = np.zeros((3, 2, 2, 10, 7))  # (B, car, H, n, w): both egos at 9 m/s (the speed term's top)
+    states[..., 0, 0], states[..., 0, 3] = 1.0, 9.0
+    p = np.zeros((3, 2, 2))
+    p[1, 0, 0] = 1.0  # sequence 1: the first car crashes in the first step
+    p[2, 1, 1] = 0.5  # sequence 2: the second car crashes with probability 0.5 in the second step
+    cost = d.planner.cost(states, p)
+    np.testing.assert_allclose(cost[0], [-1.0, -1.0])  # the mean of the two cars' rewards
+    np.testing.assert_allclose(cost[1], [10.0, 0.0])  # a crash of either car ends the pair's episode
+    np.testing.assert_allclose(cost[2], [-1.0, 10.0 * 0.5 - 0.5])
+    d.planner.plan = lambda st: np.eye(9)[[7]]  # joint action 7: the first car FASTER (2), the second IDLE (1)
+    obs = np.zeros((2, 10, 7))
+    obs[:, 0, 0] = 1.0
+    assert d(obs) == (2, 1)
+    # each car is the node of the other car's rows where it is (absolute_rows: the others relative to the ego)
+    obs[0, 0, 1:3], obs[1, 0, 1:3] = [2.0, 40.0], [-40.0, -2.0]
+    obs[0, 3, :3], obs[1, 5, :3] = [1.0, -42.0, -42.0], [1.0, 42.0, 42.0]
+    d(obs)
+    assert d.pair.nodes == [3, 5]
+    obs[0, 3, 1] += 5.0  # 5 m off: not taken for the other car
+    d(obs)
+    assert d.pair.nodes == [None, 5]
+
+
+@needs_highway
+def test_a_joint_driver_rolls_each_car_out_with_the_others_predicted_rows():
+    from gnn_agent.driving import multi
+    from gnn_agent.driving.adapter import absolute_rows
+    from gnn_agent.planning import CEMConfig
+
+    torch.set_num_threads(1)
+    model, _ = _sharing_pair()
+    calls = []
+    plain = model.rollout
+
+    def rollout(states, actions, pinned=None):
+        s, p = plain(states, actions, pinned=pinned)
+        calls.append((np.array(states), np.array(actions), pinned, s))
+        return s, p
+
+    model.rollout = rollout
+    d = multi.JointDriver(model, cem=CEMConfig(horizon=3, population=8, elites=2, iterations=1))
+    joints = []
+    pair_rollout = d.pair.rollout
+    d.pair.rollout = lambda states, joint: (joints.append(np.argmax(joint, -1)), pair_rollout(states, joint))[1]
+    env = multi.make_env()
+    obs, _ = env.reset(seed=10_000)
+    starts = [absolute_rows(o)[0] for o in obs]
+    actions = d(obs)
+    assert len(calls) == 4  # one CEM iteration: each car alone, then each with the other's predicted rows
+    (s0, a0, pin0, out0), (s1, a1, pin1, out1), (_, b0, q0, _), (_, b1, q1, _) = calls
+    assert pin0 is None and pin1 is None and q0 is not None and q1 is not None
+    np.testing.assert_allclose(s0[0, 0, 1:3], starts[0][1:3], atol=1e-4)  # car 0's frame, then car 1's
+    np.testing.assert_allclose(s1[0, 0, 1:3], starts[1][1:3], atol=1e-4)
+    # the candidates' halves: joint action j is the first car's j // 3 and the second car's j % 3
+    assert len(joints) == 1 and len(np.unique(joints[0])) > 1
+    np.testing.assert_array_equal(a0.argmax(-1), joints[0] // 3)
+    np.testing.assert_array_equal(a1.argmax(-1), joints[0] % 3)
+    first = int(d.planner.last_plan[0, 0].argmax())
+    assert actions == (first // 3, first % 3)
+    np.testing.assert_array_equal(b0, a0)
+    np.testing.assert_array_equal(b1, a1)
+    # car 0's second pass pins car 1's node to car 1's first-pass own rows, and the other way round
+    np.testing.assert_allclose(q0[1], out1[:, :, 0, :7])
+    np.testing.assert_allclose(q1[1], out0[:, :, 0, :7])
+    node = absolute_rows(s0[0, :, :7])[q0[0][0]]
+    np.testing.assert_allclose(node[1:3], starts[1][1:3], atol=1e-3)
+    ep = multi.run_episode(d, 10_000, env=env)
+    env.close()
+    assert len(ep.latencies) == ep.steps  # one decision per step for both cars
+
+
 @needs_highway
 def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypatch):
     import json
@@ -575,9 +653,10 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
                           population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3,
-                          pair_shared=True)
+                          pair_shared=True, pair_joint=True)
     result = report.run(cfg, tmp_path, log=lambda *_: None)
-    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared"]
+    assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared",
+                                                          "gnn-mpc-joint"]
     for r in result["pair_rows"]:
         episodes = [multi.PairEpisode(**e) for e in
                     json.loads((tmp_path / f"pair-episodes-{r['method']}.json").read_text())]
@@ -586,12 +665,19 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
         assert r["pair_crash_rate"] == sum(any(e.crashed) for e in episodes) / 3
         assert all(1 <= e.steps <= 13 for e in episodes)  # 13 s at one decision per second
     text = (tmp_path / "report.md").read_text()
-    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in text and "| gnn-mpc-shared |" in text
-    key = json.loads((tmp_path / "pair-episodes-gnn-mpc-shared.json.key.json").read_text())
-    assert key["shared"] is True and "shared" not in json.loads(
-        (tmp_path / "pair-episodes-gnn-mpc.json.key.json").read_text())
-    with pytest.raises(ValueError, match="--pair-shared"):
-        report.run(report.Settings(scene="intersection", methods="idle", pair_episodes=3, pair_shared=True), tmp_path)
+    assert "## Two controlled vehicles (intersection-multi-agent-v0)" in text
+    assert "| gnn-mpc-shared |" in text and "| gnn-mpc-joint |" in text
+    keys = {m: json.loads((tmp_path / f"pair-episodes-{m}.json.key.json").read_text())
+            for m in ("gnn-mpc", "gnn-mpc-shared", "gnn-mpc-joint")}
+    assert keys["gnn-mpc-shared"]["shared"] is True and "joint" not in keys["gnn-mpc-shared"]
+    assert keys["gnn-mpc-joint"]["joint"] is True and "shared" not in keys["gnn-mpc-joint"]
+    assert not {"shared", "joint"} & set(keys["gnn-mpc"])
+    joint = [multi.PairEpisode(**e) for e in json.loads((tmp_path / "pair-episodes-gnn-mpc-joint.json").read_text())]
+    assert all(len(e.latencies) == e.steps for e in joint)  # one decision per step for the pair
+    for flag in ("shared", "joint"):
+        with pytest.raises(ValueError, match=f"--pair-{flag}"):
+            report.run(report.Settings(scene="intersection", methods="idle", pair_episodes=3,
+                                       **{f"pair_{flag}": True}), tmp_path)
 
 
 def test_compare_scene_says_first_that_the_baselines_need_sb3(monkeypatch, tmp_path, capsys):

@@ -19,6 +19,13 @@ the second reads the first's announcement of this step and the first the second'
 before, one step on (past its end: constant velocity). The announcing car is found in the reader's
 rows by position (the nearest present row within :data:`MATCH_METRES` of where the announcement
 puts it now); where none is, the reader plans as before.
+
+One plan for both cars (:class:`JointDriver`, docs/driving.md section 3.2): a single CEM searches
+sequences of joint actions (one of the 3 x 3 pairs of meta-actions per step) for the pair's objective,
+the env's own: the mean of the two cars' rewards while neither has crashed, a crash of either car
+ending the episode. Each candidate is rolled out twice in each car's frame: first alone (the other
+car predicted as one of the GNN's drivers), then with the other car's node following that first
+pass's prediction of the other car under its own half of the candidate.
 """
 
 from __future__ import annotations
@@ -30,8 +37,9 @@ from typing import Any
 import numpy as np
 
 from ..extras import require
+from ..planning import ActionSpec, CEMConfig, CEMPlanner
 from .adapter import DEFAULT_INTENT, absolute_rows, kinematics_config, scene
-from .mpc import MPCDriver, mean_ci, wilson
+from .mpc import MPCDriver, driving_cost, mean_ci, wilson
 
 ENV_ID = "intersection-multi-agent-v0"
 #: the single-agent scene whose GNN, actions and cost the cars use
@@ -50,6 +58,15 @@ def make_env(intent: bool = DEFAULT_INTENT, **config: Any):
     s = scene(SCENE)
     obs = {"type": "MultiAgentObservation", "observation_config": kinematics_config(s.nodes, intent)}
     return gym.make(ENV_ID, config={"observation": obs, **dict(s.overrides), **config})
+
+
+def node_at(obs: np.ndarray, position: np.ndarray) -> int | None:
+    """The node of ``obs`` (an observation's rows, the ego's in road coordinates, the others relative
+    to it) nearest to road ``position`` (x, y) within :data:`MATCH_METRES`, never the ego's; None if none."""
+    rows = absolute_rows(np.asarray(obs, dtype=np.float64)[:, :7])
+    dist = np.linalg.norm(rows[1:, 1:3] - np.asarray(position)[:2], axis=-1)
+    dist[rows[1:, 0] < 0.5] = np.inf
+    return int(dist.argmin()) + 1 if dist.min() <= MATCH_METRES else None
 
 
 class PlanBoard:
@@ -75,21 +92,19 @@ class SharingDriver(MPCDriver):
 
     def pinned(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The other car's announced rows over the next ``horizon`` steps and its node in ``obs``."""
-        rows = absolute_rows(np.asarray(obs, dtype=np.float64)[:, :7])
         for other, (made, plan) in sorted(self.board.plans.items()):
             ahead = self.t - made
             if other == self.car or not 0 <= ahead < len(plan):
                 continue
-            dist = np.linalg.norm(rows[1:, 1:3] - plan[ahead, 1:3], axis=-1)
-            dist[rows[1:, 0] < 0.5] = np.inf
-            if dist.min() > MATCH_METRES:
+            node = node_at(obs, plan[ahead, 1:3])
+            if node is None:
                 continue
             future = list(plan[ahead + 1:ahead + 1 + horizon])
             last = plan[-1]
             while len(future) < horizon:  # past the announcement's end: constant velocity
                 last = np.concatenate([last[:1], last[1:3] + self.dt * last[3:5], last[3:]])
                 future.append(last)
-            return np.array([int(dist.argmin()) + 1]), np.stack(future)[None]
+            return np.array([node]), np.stack(future)[None]
         return None
 
     def __call__(self, obs: np.ndarray):
@@ -127,6 +142,69 @@ def sharing_drivers(model, cars: int = 2, **kwargs: Any) -> list[SharingDriver]:
     return [SharingDriver(model, SCENE, board, car, **kwargs) for car in range(cars)]
 
 
+class JointDriver:
+    """One CEM plan over both controlled cars' meta-actions (module docstring): ``driver(observations)``
+    -> one meta-action per car. Joint action ``j`` is ``(j // A, j % A)``, A the model's meta-actions.
+    ``kwargs``: :class:`~gnn_agent.driving.mpc.MPCDriver`'s (crash and progress terms per car)."""
+
+    joint = True  #: run_episode hands it every car's observation at once
+    cars = 2
+
+    def __init__(self, model, cem: CEMConfig | None = None, crash_cost: float = 10.0, seed: int = 0,
+                 progress_reward: float = 0.0, arrival_reward: float = 0.0) -> None:
+        self.views = [MPCDriver(model, SCENE) for _ in range(self.cars)]  # each car's state, with its history
+        self.intent = self.views[0].intent
+        self.actions = int(model.action_spec.dim)
+        car_cost = driving_cost(SCENE, crash_cost, progress_reward, arrival_reward)
+
+        def pair_cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
+            either = 1.0 - np.prod(1.0 - np.clip(p, 0.0, 1.0), axis=1)  # (B, H): either car crashes
+            return np.mean([car_cost(states[:, i], either) for i in range(self.cars)], axis=0)
+
+        self.pair = _PairModel(model, self.actions)
+        self.planner = CEMPlanner(self.pair, cem or CEMConfig(horizon=5, population=64, elites=8, iterations=3),
+                                  seed=seed, cost=pair_cost,
+                                  action_spec=ActionSpec(discrete=True, dim=self.actions ** self.cars))
+
+    def __call__(self, observations) -> tuple[int, int]:
+        obs = [np.asarray(o, dtype=np.float64) for o in observations]
+        # each car's node in the other car's rows (its own row is in road coordinates)
+        self.pair.nodes = [node_at(obs[i], obs[1 - i][0, 1:3]) for i in range(self.cars)]
+        states = np.stack([v.state(o) for v, o in zip(self.views, obs)])[None]  # (1, cars, n, width)
+        j = int(np.argmax(self.planner.plan(states)[0]))
+        return j // self.actions, j % self.actions
+
+    def reset(self, seed: int) -> None:
+        for v in self.views:
+            v.reset(seed)
+        self.planner.reset()
+        self.planner.rng = np.random.default_rng(seed)
+
+
+class _PairModel:
+    """Rollouts of both cars' frames (states (B, 2, n, w)) under joint actions (B, H, A * A): each frame
+    alone, then with the other car's node (``nodes[i]`` in car i's rows; None: not seen) following the
+    first pass's prediction of that car. Returns states (B, 2, H, n, w) and probabilities (B, 2, H)."""
+
+    def __init__(self, model, actions: int) -> None:
+        self.model, self.actions = model, actions
+        self.nodes: list[int | None] = [None, None]
+
+    def rollout(self, states: np.ndarray, joint: np.ndarray):
+        j = np.argmax(joint, axis=-1)
+        eye = np.eye(self.actions)
+        acts = [eye[j // self.actions], eye[j % self.actions]]
+        alone = [self.model.rollout(states[:, i], acts[i]) for i in range(2)]
+        out = []
+        for i, node in enumerate(self.nodes):
+            if node is None:
+                out.append(alone[i])
+                continue
+            other = alone[1 - i][0][:, :, 0, :7]  # the other car's predicted own rows, road coordinates
+            out.append(self.model.rollout(states[:, i], acts[i], pinned=(np.full(len(states), node), other)))
+        return np.stack([s for s, _ in out], axis=1), np.stack([p for _, p in out], axis=1)
+
+
 @dataclass
 class PairEpisode:
     ret: float
@@ -138,26 +216,34 @@ class PairEpisode:
 
 def run_episode(policies, seed: int, env=None) -> PairEpisode:
     """One seeded episode; ``policies[i](obs_i)`` is the meta-action of controlled vehicle i, and
-    ``policies[i].reset(2 * seed + i)`` seeds it. The env made here observes intent where the
-    policies read it."""
+    ``policies[i].reset(2 * seed + i)`` seeds it; or ``policies`` is a :class:`JointDriver`, which
+    decides for every car at once (``reset(2 * seed)``; one latency per step, every car's decision).
+    The env made here observes intent where the policies read it."""
+    joint = getattr(policies, "joint", False)
+    drivers = [policies] if joint else list(policies)
     own = env is None
     if own:
-        env = make_env(intent=any(getattr(p, "intent", False) for p in policies))
+        env = make_env(intent=any(getattr(p, "intent", False) for p in drivers))
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     cars = list(u.controlled_vehicles)
-    if len(cars) != len(policies):
-        raise ValueError(f"{len(cars)} controlled vehicles, {len(policies)} policies")
-    for i, p in enumerate(policies):
+    if len(cars) != (policies.cars if joint else len(drivers)):
+        raise ValueError(f"{len(cars)} controlled vehicles, policies for {policies.cars if joint else len(drivers)}")
+    for i, p in enumerate(drivers):
         p.reset(2 * seed + i)
     ep = PairEpisode(0.0, [False] * len(cars), [False] * len(cars), 0)
     done = False
     while not done:
-        actions = []
-        for p, o in zip(policies, obs):
+        if joint:
             start = time.perf_counter()
-            actions.append(p(o))
+            actions = [int(a) for a in policies(obs)]
             ep.latencies.append(time.perf_counter() - start)
+        else:
+            actions = []
+            for p, o in zip(drivers, obs):
+                start = time.perf_counter()
+                actions.append(p(o))
+                ep.latencies.append(time.perf_counter() - start)
         obs, reward, terminated, truncated, _ = env.step(tuple(actions))
         ep.ret += float(reward)  # highway-env's reward of the pair: the mean of the cars' rewards
         ep.steps += 1

@@ -103,6 +103,8 @@ class Settings:
                                 "intersection only) for random, idle, gnn-mpc", nonnegative_int)
     pair_shared: bool = option(False, "the two-car episodes also with shared plans (gnn-mpc-shared: each car's "
                                "rollouts follow the other car's announced plan, driving.multi.SharingDriver)")
+    pair_joint: bool = option(False, "the two-car episodes also with one plan for both cars (gnn-mpc-joint: one CEM "
+                              "over both cars' meta-actions for the pair's reward, driving.multi.JointDriver)")
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
     intent: bool = option(DEFAULT_INTENT, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
@@ -144,10 +146,13 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
 
 
 def _pair_drivers(method: str, s, world, cem: CEMConfig, cfg: Settings) -> list:
-    """The two cars' policies of a pair method (``gnn-mpc-shared``: :func:`multi.sharing_drivers`)."""
+    """The two cars' policies of a pair method (``gnn-mpc-shared``: :func:`multi.sharing_drivers`;
+    ``gnn-mpc-joint``: one :class:`multi.JointDriver` for both)."""
+    terms = dict(crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward, arrival_reward=cfg.arrival_reward)
     if method == "gnn-mpc-shared":
-        return multi.sharing_drivers(world, cem=cem, crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward,
-                                     arrival_reward=cfg.arrival_reward)
+        return multi.sharing_drivers(world, cem=cem, **terms)
+    if method == "gnn-mpc-joint":
+        return multi.JointDriver(world, cem=cem, **terms)
     return [_driver(method, s, world, cem, cfg) for _ in range(2)]
 
 
@@ -171,9 +176,10 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     s, cfg = scene(settings.scene), settings
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
-    if cfg.pair_shared and not (cfg.pair_episodes and "gnn-mpc" in cfg.method_list()):
-        raise ValueError("--pair-shared adds a row to the two-car episodes of gnn-mpc: pass --pair-episodes N "
-                         "and gnn-mpc among --methods")
+    for flag, on in (("--pair-shared", cfg.pair_shared), ("--pair-joint", cfg.pair_joint)):
+        if on and not (cfg.pair_episodes and "gnn-mpc" in cfg.method_list()):
+            raise ValueError(f"{flag} adds a row to the two-car episodes of gnn-mpc: pass --pair-episodes N "
+                             "and gnn-mpc among --methods")
     if cfg.unroll > data.HORIZON:
         raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
     if cfg.arrival_reward and s.name != "intersection":
@@ -262,11 +268,12 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     pair_rows = []
     if cfg.pair_episodes and s.name == multi.SCENE:
         pair_methods = [m for m in cfg.method_list() if m in PAIR_METHODS]
-        pair_methods += ["gnn-mpc-shared"] if cfg.pair_shared else []
+        pair_methods += ["gnn-mpc-shared"] * cfg.pair_shared + ["gnn-mpc-joint"] * cfg.pair_joint
         for method in pair_methods:
             key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
             if method.startswith("gnn-mpc"):
-                key.update(mpc_key, **({"shared": True} if method == "gnn-mpc-shared" else {}))
+                key.update(mpc_key, **{"gnn-mpc-shared": {"shared": True},
+                                       "gnn-mpc-joint": {"joint": True}}.get(method, {}))
             episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode,
                                  note(f"pair-episodes-{method}"), lambda m=method: [
                 multi.run_episode(_pair_drivers(m, s, world, cem, cfg), EVAL_SEED + i)
@@ -363,10 +370,11 @@ def _markdown(result: dict, gif: bool) -> str:
         lines += ["", f"## Two controlled vehicles ({multi.ENV_ID})", "",
                   f"{cfg['pair_episodes']} seeded episodes (seeds {EVAL_SEED}..); each car plans with the same GNN "
                   "on its own ego-centric graph (gnn-mpc-shared: its rollouts follow the other car's announced "
-                  "plan). The episode ends when either car crashes. Rates with Wilson 95% "
+                  "plan; gnn-mpc-joint: one plan over both cars' actions, one decision per step for both). The "
+                  "episode ends when either car crashes. Rates with Wilson 95% "
                   "intervals; per car: over the 2 x episodes car-episodes.", "",
                   "| method | return (95% CI) | crash, either car | both arrived | crash rate per car | "
-                  "arrival rate per car | steps | decision ms per car (median / p95) |",
+                  "arrival rate per car | steps | decision ms per car, joint: per pair (median / p95) |",
                   "|---|---|---|---|---|---|---|---|"]
 
         def rate(r, name):
