@@ -145,7 +145,8 @@ def sharing_drivers(model, cars: int = 2, **kwargs: Any) -> list[SharingDriver]:
 class JointDriver:
     """One CEM plan over both controlled cars' meta-actions (module docstring): ``driver(observations)``
     -> one meta-action per car. Joint action ``j`` is ``(j // A, j % A)``, A the model's meta-actions.
-    ``kwargs``: :class:`~gnn_agent.driving.mpc.MPCDriver`'s (crash and progress terms per car)."""
+    ``crash_cost``, ``progress_reward`` and ``arrival_reward`` are each car's terms of
+    :func:`~gnn_agent.driving.mpc.driving_cost`, scored with either car's crash probability."""
 
     joint = True  #: run_episode hands it every car's observation at once
     cars = 2
