@@ -593,6 +593,8 @@ def test_a_joint_plan_scores_the_pair_and_splits_its_joint_actions():
     obs[0, 3, 1] += 5.0  # 5 m off: not taken for the other car
     d(obs)
     assert d.pair.nodes == [None, 5]
+    with pytest.raises(ValueError, match="arrival"):
+        multi.JointDriver(model, arrival_reward=1.0)
 
 
 @needs_highway
@@ -674,6 +676,10 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
     assert not {"shared", "joint"} & set(keys["gnn-mpc"])
     joint = [multi.PairEpisode(**e) for e in json.loads((tmp_path / "pair-episodes-gnn-mpc-joint.json").read_text())]
     assert all(len(e.latencies) == e.steps for e in joint)  # one decision per step for the pair
+    with pytest.raises(ValueError, match="--arrival-reward 0"):
+        report.run(report.Settings(scene="intersection", methods="gnn-mpc", pair_episodes=3, pair_joint=True,
+                                   arrival_reward=1.0), tmp_path / "arrival")
+    assert not (tmp_path / "arrival").exists()
     for flag in ("shared", "joint"):
         with pytest.raises(ValueError, match=f"--pair-{flag}"):
             report.run(report.Settings(scene="intersection", methods="idle", pair_episodes=3,

@@ -180,6 +180,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         if on and not (cfg.pair_episodes and "gnn-mpc" in cfg.method_list()):
             raise ValueError(f"{flag} adds a row to the two-car episodes of gnn-mpc: pass --pair-episodes N "
                              "and gnn-mpc among --methods")
+    if cfg.pair_joint and cfg.arrival_reward:
+        raise ValueError("--pair-joint plans without an arrival reward: pass --arrival-reward 0 or drop --pair-joint")
     if cfg.unroll > data.HORIZON:
         raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
     if cfg.arrival_reward and s.name != "intersection":
