@@ -505,6 +505,19 @@ def _sharing_pair(horizon: int = 3):
     return model, multi.sharing_drivers(model, cem=CEMConfig(horizon=horizon, population=8, elites=2, iterations=1))
 
 
+def _record_rollouts(model) -> list:
+    """Every later ``model.rollout`` call as (states, actions, pinned, predicted states)."""
+    calls, plain = [], model.rollout
+
+    def rollout(states, actions, pinned=None):
+        s, p = plain(states, actions, pinned=pinned)
+        calls.append((np.array(states), np.array(actions), pinned, s))
+        return s, p
+
+    model.rollout = rollout
+    return calls
+
+
 def test_a_sharing_driver_finds_the_announcing_car_in_its_rows_and_takes_its_plan():
     from gnn_agent.driving import multi
 
@@ -538,14 +551,7 @@ def test_sharing_drivers_announce_their_plans_and_plan_with_the_other_cars():
 
     torch.set_num_threads(1)
     model, drivers = _sharing_pair()
-    calls = []
-    plain = model.rollout
-
-    def rollout(states, actions, pinned=None):
-        calls.append((np.array(states), pinned))
-        return plain(states, actions, pinned=pinned)
-
-    model.rollout = rollout
+    calls = _record_rollouts(model)
     env = multi.make_env()
     obs, _ = env.reset(seed=10_000)
     starts = [absolute_rows(o)[0] for o in obs]
@@ -556,13 +562,14 @@ def test_sharing_drivers_announce_their_plans_and_plan_with_the_other_cars():
         made, plan = d.board.plans[car]
         assert made == ep.steps - 1 and plan.shape == (4, 7)
     # the second car's first decision pins the first car's node, where the first car is
-    first_pins = [(st, pin) for st, pin in calls if np.allclose(st[0, 0, 1:3], starts[1][1:3]) and pin is not None]
+    first_pins = [(st, pin) for st, _, pin, _ in calls
+                  if np.allclose(st[0, 0, 1:3], starts[1][1:3]) and pin is not None]
     assert first_pins, "the second car never planned with the first car's announced plan"
     st, (index, rows) = first_pins[0]
     node = absolute_rows(st[0, :, :7])[index[0]]
     np.testing.assert_allclose(node[1:3], starts[0][1:3], atol=1e-3)
     # the first car's first decision had nothing to read
-    assert all(pin is None for st, pin in calls if np.allclose(st[0, 0, 1:3], starts[0][1:3]))
+    assert all(pin is None for st, _, pin, _ in calls if np.allclose(st[0, 0, 1:3], starts[0][1:3]))
 
 
 def test_a_joint_plan_scores_the_pair_and_splits_its_joint_actions():
@@ -605,15 +612,7 @@ def test_a_joint_driver_rolls_each_car_out_with_the_others_predicted_rows():
 
     torch.set_num_threads(1)
     model, _ = _sharing_pair()
-    calls = []
-    plain = model.rollout
-
-    def rollout(states, actions, pinned=None):
-        s, p = plain(states, actions, pinned=pinned)
-        calls.append((np.array(states), np.array(actions), pinned, s))
-        return s, p
-
-    model.rollout = rollout
+    calls = _record_rollouts(model)
     d = multi.JointDriver(model, cem=CEMConfig(horizon=3, population=8, elites=2, iterations=1))
     joints = []
     pair_rollout = d.pair.rollout
