@@ -233,8 +233,9 @@ def run_episode(policies, seed: int, env=None) -> PairEpisode:
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     cars = list(u.controlled_vehicles)
-    if len(cars) != (policies.cars if joint else len(drivers)):
-        raise ValueError(f"{len(cars)} controlled vehicles, policies for {policies.cars if joint else len(drivers)}")
+    planned = policies.cars if joint else len(drivers)
+    if len(cars) != planned:
+        raise ValueError(f"{len(cars)} controlled vehicles, policies for {planned}")
     for i, p in enumerate(drivers):
         p.reset(2 * seed + i)
     ep = PairEpisode(0.0, [False] * len(cars), [False] * len(cars), 0)

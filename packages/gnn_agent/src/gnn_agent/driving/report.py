@@ -274,8 +274,9 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         for method in pair_methods:
             key = {"episodes": cfg.pair_episodes, "env": multi.ENV_ID}
             if method.startswith("gnn-mpc"):
-                key.update(mpc_key, **{"gnn-mpc-shared": {"shared": True},
-                                       "gnn-mpc-joint": {"joint": True}}.get(method, {}))
+                key.update(mpc_key)
+            if method.startswith("gnn-mpc-"):  # the variant: shared or joint
+                key[method.removeprefix("gnn-mpc-")] = True
             episodes = _episodes(out / f"pair-episodes-{method}.json", key, multi.PairEpisode,
                                  note(f"pair-episodes-{method}"), lambda m=method: [
                 multi.run_episode(_pair_drivers(m, s, world, cem, cfg), EVAL_SEED + i)
