@@ -334,13 +334,14 @@ def _tiny_data(tmp_path):
     return tmp_path
 
 
-def _train_tiny(data, out, gifs=0, device="cpu"):
+def _train_tiny(data, out, gifs=0, device="cpu", joint_rounds=0, resume=False, log=lambda s: None):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
-    cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4)
+    cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4,
+                      joint_rounds=joint_rounds)
     dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1, device=device)
-    return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, log=lambda s: None)
+    return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, resume=resume, log=log)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (--device cuda)")
@@ -417,8 +418,10 @@ def test_image_model_starts_keep_the_lowest_reconstruction_and_it_goes_on_as_one
 
 
 def test_pixel_training_never_reads_states(tmp_path, monkeypatch):
+    """Both stages and a round of the joint objective give the same weights with every state
+    replaced by garbage."""
     data = _tiny_data(tmp_path / "data")
-    _train_tiny(data, tmp_path / "real")
+    _train_tiny(data, tmp_path / "real", joint_rounds=1)
     reference = _weights(tmp_path / "real")
 
     from gnn_agent.training import pixel_trainer
@@ -432,11 +435,132 @@ def test_pixel_training_never_reads_states(tmp_path, monkeypatch):
         return ds
 
     monkeypatch.setattr(pixel_trainer.datasets, "load", garbage_states)
-    result = _train_tiny(data, tmp_path / "garbage")
+    result = _train_tiny(data, tmp_path / "garbage", joint_rounds=1)
     monkeypatch.undo()
     garbage = _weights(tmp_path / "garbage")
     assert all(torch.equal(a, b) for a, b in zip(reference, garbage))
     assert np.isnan(float(result["perception"]["pos_err"]))  # the states only reach the evaluation rows
+
+
+# ------------------------------------------------------------------ the joint objective
+def _net_trajectories(net, ds):
+    """Trajectories of the GNN itself (its steps from the first true states with the recorded actions,
+    each step's contact label the one its contact head predicts), so that the dynamics term of the
+    joint objective is exact on them and the labels agree with its contact head."""
+    from gnn_agent.models.gnn import contact_probability
+
+    seq, labels = [torch.as_tensor(ds.states[:, 0], dtype=torch.float32)], []
+    actions = torch.as_tensor(ds.actions[:, 1:], dtype=torch.float32)
+    with torch.no_grad():
+        for t in range(actions.shape[1]):
+            label = (contact_probability(net.step(seq[-1], actions[:, t])[1]) > 0.5).float()
+            seq.append(net.step(seq[-1], actions[:, t], label)[0])
+            labels.append(label)
+    return torch.stack(seq, 1), actions, torch.stack(labels, 1)
+
+
+def test_joint_smoothing_pulls_noisy_estimates_onto_the_dynamics():
+    """Estimates = a trajectory of the GNN plus noise of the sizes the default gains assume (0.003 on
+    positions, 0.008 per step on velocities: the one-step residual on such estimates is about three
+    times the positions' noise, as a position gain of 0.9 says): the states that maximize the
+    joint objective are nearer the trajectory than the estimates, the ego's velocity is held, the
+    objective falls, its gradient vanishes there, the sequences are solved independently (chunks give the same states),
+    and a gain near 1 keeps the estimates."""
+    from gnn_agent import load_pretrained
+    from gnn_agent.models.gnn import contact_bce
+    from gnn_agent.training.data import Windows
+    from gnn_agent.training.pixel_trainer import smooth_states
+
+    net = load_pretrained("avoid-continuous").net
+    ds = datasets.generate("avoid-continuous", "random", 6, 30, seed=3, split="test")
+    clean, actions, contacts = _net_trajectories(net, ds)
+    gen = torch.Generator().manual_seed(0)
+    noisy = clean + torch.randn(clean.shape, generator=gen) * torch.tensor([0.003, 0.003, 0.008, 0.008])
+    noisy[:, :, 0, 2:] = clean[:, :, 0, 2:]  # the ego's velocity estimate is the action rule's, exact
+    windows = Windows.from_arrays(noisy, actions, contacts, ds.config)
+    smoothed, info = smooth_states(net, windows, chunk=6)
+
+    def rms(z, part):
+        return float((z[..., part] - clean[..., part]).pow(2).mean().sqrt())
+
+    vel, pos = slice(2, 4), slice(0, 2)
+    assert rms(smoothed.seq, vel) < 0.6 * rms(noisy, vel), (rms(smoothed.seq, vel), rms(noisy, vel))
+    assert rms(smoothed.seq, pos) < rms(noisy, pos)
+    assert info["objective_after"] < 0.5 * info["objective_before"]
+    assert torch.equal(smoothed.actions, windows.actions) and torch.equal(smoothed.contacts, windows.contacts)
+    assert torch.equal(smoothed.seq[:, :, 0, 2:], noisy[:, :, 0, 2:])  # held
+    assert all(p.requires_grad for p in net.parameters())  # the net is handed back as it came
+    # the optimum: the objective's gradient in the states is near 0 there, and far from 0 at the estimates
+    s_dyn, s_obs = (torch.as_tensor(info[k]) for k in ("s_dyn", "s_obs"))
+    s_dyn = torch.cat([s_dyn[:1], s_dyn[1:].expand(ds.config.n_balls - 1, 4)])
+    s_obs = torch.cat([s_obs[:1], s_obs[1:].expand(ds.config.n_balls - 1, 4)])
+
+    def grad_norm(z):
+        z = z.clone().requires_grad_(True)
+        pred, log_nc = net.step(z[:, :-1].reshape(-1, *z.shape[2:]), actions.reshape(-1, actions.shape[-1]),
+                                contacts.reshape(-1))
+        r = (z[:, 1:] - pred.reshape(z[:, 1:].shape)) / s_dyn
+        value = (0.5 * ((z - noisy) / s_obs).pow(2).sum() + 0.5 * r.pow(2).sum()
+                 + contact_bce(log_nc, contacts.reshape(-1)) * log_nc.numel())
+        (g,) = torch.autograd.grad(value, z)
+        g[:, :, 0, 2:] = 0  # the held components are no variables
+        return float((g * s_obs).norm())  # in the optimizer's unit scale
+
+    # 1.4% with 200 iterations (the walls' clamps are kinks where the line search stops), 5% with the
+    # default 50, whose objective is 0.5% above
+    converged, _ = smooth_states(net, windows, chunk=6, iterations=200)
+    assert grad_norm(converged.seq) < 0.03 * grad_norm(noisy)
+    assert grad_norm(smoothed.seq) < 0.1 * grad_norm(noisy)
+    chunked, _ = smooth_states(net, windows, chunk=2, iterations=200)
+    # the same optimum up to where L-BFGS stops at a kink (0.0023 at one velocity, 0 at 99.9% of them);
+    # sequences that leaked into each other's chunks would be off by the states' own scale
+    torch.testing.assert_close(chunked.seq, converged.seq, atol=5e-3, rtol=0)
+    kept, _ = smooth_states(net, windows, position_gain=0.9999, velocity_gain=0.9999, chunk=6)
+    assert float((kept.seq - noisy).abs().max()) < 2e-3
+
+
+def test_joint_rounds_train_the_gnn_again_on_their_states_and_resume(tmp_path):
+    """Two rounds: each smooths the image model's own estimates (not the last round's states)
+    under the last round's GNN and trains the GNN stage again on them; the model rolls out the
+    last round's GNN; a resumed run reuses the rounds' states and ends with the same weights."""
+    import json
+
+    from gnn_agent import load_model
+    from gnn_agent.models.pixel import load_pixel_model
+    from gnn_agent.training.pixel_trainer import inferred_windows, load_frames, load_perception, smooth_states
+
+    data = _tiny_data(tmp_path / "data")
+    result = _train_tiny(data, tmp_path / "run", joint_rounds=2)
+    run = tmp_path / "run"
+    assert json.loads((run / "pixel.json").read_text())["dynamics"] == "joint-2/dynamics"
+    assert [info["dynamics"] for info in result["joint"]] == ["dynamics/best.json", "joint-1/dynamics/best.json"]
+    assert all(info["objective_after"] < info["objective_before"] for info in result["joint"])
+    estimates = inferred_windows(load_perception(run / "perception")[0], load_frames(data / "train.npz"))
+
+    def states(k):
+        with np.load(run / f"joint-{k}" / "states.npz") as f:
+            return torch.as_tensor(f["seq"])
+
+    assert states(1).shape == estimates.seq.shape and not torch.allclose(states(1), estimates.seq)
+    for k, previous in ((1, "dynamics"), (2, "joint-1/dynamics")):
+        again, _ = smooth_states(load_model(run / previous).net, estimates)
+        torch.testing.assert_close(states(k), again.seq)
+    model = load_pixel_model(run)
+    last = load_model(run / "joint-2" / "dynamics").net
+    assert all(torch.equal(a, b) for a, b in zip(model.dynamics.net.parameters(), last.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(last.parameters(), load_model(run / "dynamics").net.parameters()))
+    before = _weights(run)
+    logs = []
+    _train_tiny(data, run, joint_rounds=2, resume=True, log=logs.append)
+    assert sum("joint round states from" in m for m in logs) == 2
+    assert all(torch.equal(a, b) for a, b in zip(before, _weights(run)))
+    from gnn_agent.training import TrainConfig
+    from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
+
+    with pytest.raises(ValueError, match="smoothed with gains"):  # other gains do not resume these states
+        train_pixel(data, run, PixelConfig(perception_steps=4, channels=4, joint_rounds=1, joint_velocity_gain=0.7),
+                    TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1),
+                    resume=True, progress=False, gifs=0, log=lambda s: None)
 
 
 # ------------------------------------------------------------------ the policy keeps its history

@@ -82,6 +82,14 @@ def unit_float(text: str) -> float:
     return value
 
 
+def open_unit_float(text: str) -> float:
+    """A number strictly between 0 and 1."""
+    value = unit_float(text)
+    if value in (0.0, 1.0):
+        raise argparse.ArgumentTypeError(f"must be strictly between 0 and 1, got {value}")
+    return value
+
+
 #: a learning rate above this diverges at once with Adam
 MAX_LEARNING_RATE = 1.0
 

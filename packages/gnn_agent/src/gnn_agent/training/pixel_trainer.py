@@ -1,6 +1,6 @@
 """Training of the pixel world model from frames, actions and rewards alone (docs/pixels.md).
 
-Two stages, each resumable:
+Two stages, each resumable, and optional rounds of the joint objective:
 
 1. The image model (:class:`~gnn_agent.models.perception.SlotEncoder`) on single
    frames, by reconstruction (pixel MSE plus blurred-image terms), into
@@ -10,6 +10,12 @@ Two stages, each resumable:
    (:func:`~gnn_agent.training.trainer.train_windows`), with the recorded actions
    and the rewards as contact labels, into ``OUT/dynamics`` (the GNN's own
    ``metrics.csv``, checkpoints and ``--resume``).
+3. With ``joint_rounds`` above 0, each round re-estimates the training states under the
+   joint objective with the GNN fixed (:func:`smooth_states`: the image model's estimate and
+   the dynamics' prediction, each a Gaussian, and the contact labels' likelihood), into
+   ``OUT/joint-K/states.npz``, and trains the GNN stage again on them, into
+   ``OUT/joint-K/dynamics`` (coordinate ascent on the joint objective, docs/pixels.md, "Joint
+   objective").
 
 The training path reads :class:`FrameData` only, which has no states: the true
 states of the test split are loaded separately, by :func:`load_eval_states`,
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -38,11 +45,12 @@ from safetensors.torch import save as save_bytes
 
 from billiards_env import BilliardsConfig, datasets
 
+from ..models.gnn import InteractionNetwork, contact_bce
 from ..models.perception import REFINE_STEPS, PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
 from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION
-from ..options import nonnegative_float, nonnegative_int, option, positive_float, positive_int
+from ..options import nonnegative_float, nonnegative_int, open_unit_float, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
-from .checkpoint import CheckpointError
+from .checkpoint import CheckpointError, load_first
 from .data import Windows
 from .pixel_metrics import perception_metrics
 from .trainer import BATCH_SEED_STRIDE, TrainConfig, train_windows
@@ -71,6 +79,13 @@ class PixelConfig:
     start_steps: int = option(50, "steps of each start before the choice (with --starts above 1)", positive_int)
     eval_every: int = option(300, "image-model steps between evaluations", positive_int)
     eval_sequences: int = option(10, "test sequences of each perception evaluation", positive_int)
+    joint_rounds: int = option(0, "rounds of the joint objective after the GNN stage: the training states "
+                               "re-estimated under the trained GNN, then the GNN stage trained again on them",
+                               nonnegative_int)
+    joint_position_gain: float = option(0.9, "weight of the image model's positions against the dynamics' "
+                                        "prediction in the joint objective, as a fusion gain g (the estimate's "
+                                        "variance is the dynamics' times (1 - g) / g)", open_unit_float)
+    joint_velocity_gain: float = option(0.5, "the same for the velocities", open_unit_float)
 
 
 @dataclass
@@ -109,6 +124,81 @@ def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
     stops rather than from those read off the frames, as acting must (docs/pixels.md, "Velocities")."""
     states = infer_states(encoder, data.images, data.actions, data.contacts() > 0)
     return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
+
+
+def _group_rms(x: torch.Tensor) -> torch.Tensor:
+    """(..., n, 4) -> (n, 4): the RMS over everything but the ball and component, pooled over x and y,
+    and over the other balls (the ego's own row first)."""
+    ego = x[..., :1, :].pow(2).reshape(-1, 2, 2).mean((0, 2)).sqrt()
+    others = x[..., 1:, :].pow(2).reshape(-1, 2, 2).mean((0, 2)).sqrt()
+    rows = [ego.repeat_interleave(2)] + [others.repeat_interleave(2)] * (x.shape[-2] - 1)
+    return torch.stack(rows).clamp_min(1e-6)
+
+
+def smooth_states(net: InteractionNetwork, windows: Windows, position_gain: float = 0.9, velocity_gain: float = 0.5,
+                  *, chunk: int = 50, iterations: int = 50) -> tuple[Windows, dict[str, Any]]:
+    """The training states that maximize the joint objective with the GNN ``net`` held fixed: per
+    sequence, the states z_t (every frame's positions and velocities) maximizing
+
+        -1/2 sum_t |(z_t - x_t) / s_obs|^2 - 1/2 sum_t |(z_t+1 - f(z_t, a_t, c_t)) / s_dyn|^2
+        + sum_t log p(c_t | z_t, a_t)
+
+    with x_t the image model's estimate (``windows.seq``), f the GNN's step with the recorded
+    action and contact label, and the last term its contact head's likelihood of the labels. s_dyn
+    is the RMS of the GNN's one-step residuals on the estimates (the ego and the other balls,
+    positions and velocities apart); s_obs = s_dyn sqrt((1 - g) / g) with g the gains, so g is the
+    fraction by which one fusion step (prediction to estimate) would move, as in the GNN stage's fused
+    loss. The ego's velocity is held at its estimate: that is the env's action rule applied to the
+    action (:func:`~gnn_agent.models.perception.velocity_step`), 0 at its contacts, not a reading of
+    the frames. No state label enters: the frames' estimates, the actions and the rewards only.
+    L-BFGS on ``chunk`` sequences at a time; -> the windows with the smoothed states, and the
+    sigmas and objective before and after (per sequence)."""
+    seq, actions, contacts = windows.seq, windows.actions, windows.contacts
+    n_seq, length, n, _ = seq.shape
+    flags = [p.requires_grad for p in net.parameters()]
+    net.eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+
+    def residual(z, act, con):
+        pred, log_nc = net.step(z[:, :-1].reshape(-1, n, 4), act.reshape(-1, act.shape[-1]), con.reshape(-1))
+        return z[:, 1:] - pred.reshape(z.shape[0], length - 1, n, 4), log_nc
+
+    try:
+        with torch.no_grad():
+            s_dyn = _group_rms(residual(seq, actions, contacts)[0])
+        gain = torch.tensor([position_gain] * 2 + [velocity_gain] * 2)
+        s_obs = s_dyn * torch.sqrt((1 - gain) / gain)
+        free = torch.ones(n, 4)
+        free[0, 2:] = 0  # the ego's velocity is held
+        out, before, after = seq.clone(), 0.0, 0.0
+        for c0 in range(0, n_seq, chunk):
+            part = slice(c0, min(n_seq, c0 + chunk))
+            x, act, con = seq[part], actions[part], contacts[part]
+            delta = torch.zeros_like(x, requires_grad=True)  # z = x + s_obs * delta: unit scale for L-BFGS
+            opt = torch.optim.LBFGS([delta], lr=1, max_iter=iterations, history_size=20,
+                                    line_search_fn="strong_wolfe")
+            objective = functools.partial(_joint_objective, residual, opt, x, act, con, delta, s_obs * free, s_dyn)
+            before += objective().item()
+            opt.step(objective)
+            after += objective().item()
+            out[part] = (x + s_obs * free * delta).detach()
+    finally:
+        for p, flag in zip(net.parameters(), flags):
+            p.requires_grad_(flag)
+    smoothed = Windows.from_arrays(out, actions, contacts, windows.config)
+    return smoothed, {"s_dyn": s_dyn[:2].tolist(), "s_obs": s_obs[:2].tolist(),
+                      "objective_before": before / n_seq, "objective_after": after / n_seq}
+
+
+def _joint_objective(residual, opt, x, act, con, delta, scale, s_dyn) -> torch.Tensor:
+    """L-BFGS's closure: the negative joint objective of the states ``x + scale * delta`` and its
+    gradient in ``delta``."""
+    opt.zero_grad()
+    r, log_nc = residual(x + scale * delta, act, con)
+    value = 0.5 * delta.pow(2).sum() + 0.5 * (r / s_dyn).pow(2).sum() + contact_bce(log_nc, con.reshape(-1)) * log_nc.numel()
+    value.backward()
+    return value.detach()
 
 
 def _lr(cfg: PixelConfig, step: int) -> float:
@@ -334,12 +424,24 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     train_w, test_w = inferred_windows(encoder, train), inferred_windows(encoder, test)
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
         f"({time.perf_counter() - t0:.0f} s)")
-    # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
-    write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": PIXEL_VERSION,
-                                    "perception": "perception/last.json", "dynamics": "dynamics",
-                                    "ball_colors": train.ball_colors})
-    result = train_windows(train_w, test_w, out / "dynamics", dynamics, data_label=f"{data} (inferred states)",
-                           resume=resume, progress=progress, gifs=gifs, log=log)
+
+    def stage(windows: Windows, dyn_dir: str, label: str) -> dict[str, Any]:
+        # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
+        write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": PIXEL_VERSION,
+                                        "perception": "perception/last.json", "dynamics": dyn_dir,
+                                        "ball_colors": train.ball_colors})
+        return train_windows(windows, test_w, out / dyn_dir, dynamics, data_label=f"{data} ({label})",
+                             resume=resume, progress=progress, gifs=gifs, log=log)
+
+    result, dyn_dir, joint = stage(train_w, "dynamics", "inferred states"), "dynamics", []
+    for k in range(1, cfg.joint_rounds + 1):
+        if result["interrupted"]:
+            break
+        # every round weighs the image model's own estimates (train_w), under the last round's GNN
+        smoothed, info = _joint_states(out / f"joint-{k}", out / dyn_dir, train_w, cfg, resume, log)
+        dyn_dir = f"joint-{k}/dynamics"
+        result = stage(smoothed, dyn_dir, f"states of joint round {k}")
+        joint.append(info)
     if gifs and not result["interrupted"]:
         from ..models.pixel import load_pixel_model
 
@@ -348,4 +450,32 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
             write_pixel_gif(model, test, i, out / f"frames_{i}.gif")
     metrics = out / "perception" / "metrics.csv"  # absent where perception/ is an exported image model
     rows = list(csv.DictReader(metrics.read_text().splitlines())) if metrics.is_file() else []
-    return {**result, "perception": rows[-1] if rows else {}}
+    return {**result, "perception": rows[-1] if rows else {}, **({"joint": joint} if joint else {})}
+
+
+def _joint_states(directory: Path, dyn_dir: Path, windows: Windows, cfg: PixelConfig, resume: bool,
+                  log: Callable[[str], None]) -> tuple[Windows, dict[str, Any]]:
+    """One round's training states: :func:`smooth_states` under the previous GNN (its best
+    checkpoint, else its last), kept in ``directory/states.npz`` so that a resumed run reuses them."""
+    path, gains = directory / "states.npz", [cfg.joint_position_gain, cfg.joint_velocity_gain]
+    if resume and path.is_file() and (directory / "states.json").is_file():
+        info = json.loads((directory / "states.json").read_text())
+        if info.get("gains") != gains:
+            raise ValueError(f"{directory}: its states were smoothed with gains {info.get('gains')}, not {gains}; "
+                             "remove the directory (or give its gains) to resume")
+        with np.load(path) as f:
+            seq = f["seq"]
+        log(f"joint round states from {path}")
+        return Windows.from_arrays(seq, windows.actions, windows.contacts, windows.config), info
+    net, _, used = load_first([p for p in (dyn_dir / "best.json", dyn_dir / "last.json") if p.is_file()]
+                              or [dyn_dir / "last.json"])
+    t0 = time.perf_counter()
+    smoothed, info = smooth_states(net, windows, *gains)
+    info = {**info, "gains": gains, "dynamics": used.relative_to(directory.parent).as_posix(),
+            "seconds": round(time.perf_counter() - t0, 1)}
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda p: np.savez(p, seq=smoothed.seq.numpy()))
+    write_json(directory / "states.json", info)  # after the states: its presence says they are complete
+    log("joint round: objective per sequence {b:.1f} -> {a:.1f} ({s:.0f} s)".format(
+        b=info["objective_before"], a=info["objective_after"], s=info["seconds"]))
+    return smoothed, info
