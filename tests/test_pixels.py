@@ -478,18 +478,27 @@ def test_joint_smoothing_pulls_noisy_estimates_onto_the_dynamics():
     noisy = clean + torch.randn(clean.shape, generator=gen) * torch.tensor([0.003, 0.003, 0.008, 0.008])
     noisy[:, :, 0, 2:] = clean[:, :, 0, 2:]  # the ego's velocity estimate is the action rule's, exact
     windows = Windows.from_arrays(noisy, actions, contacts, ds.config)
+    frozen = next(net.parameters())
+    frozen.requires_grad_(False)
+    net.train()
     smoothed, info = smooth_states(net, windows, chunk=6)
+    assert net.training and not frozen.requires_grad  # the net is handed back as it came
+    assert all(p.requires_grad for p in list(net.parameters())[1:])
+    frozen.requires_grad_(True)
+    net.eval()
+    for bad in (0.0, 1.0):
+        with pytest.raises(ValueError, match="strictly between 0 and 1"):
+            smooth_states(net, windows, position_gain=bad)
 
     def rms(z, part):
         return float((z[..., part] - clean[..., part]).pow(2).mean().sqrt())
 
     vel, pos = slice(2, 4), slice(0, 2)
     assert rms(smoothed.seq, vel) < 0.6 * rms(noisy, vel), (rms(smoothed.seq, vel), rms(noisy, vel))
-    assert rms(smoothed.seq, pos) < rms(noisy, pos)
+    assert rms(smoothed.seq, pos) < 0.95 * rms(noisy, pos)  # 0.90x: the positions are trusted (gain 0.9)
     assert info["objective_after"] < 0.5 * info["objective_before"]
     assert torch.equal(smoothed.actions, windows.actions) and torch.equal(smoothed.contacts, windows.contacts)
     assert torch.equal(smoothed.seq[:, :, 0, 2:], noisy[:, :, 0, 2:])  # held
-    assert all(p.requires_grad for p in net.parameters())  # the net is handed back as it came
     # the optimum: the objective's gradient in the states is near 0 there, and far from 0 at the estimates
     s_dyn, s_obs = (torch.as_tensor(info[k]) for k in ("s_dyn", "s_obs"))
     s_dyn = torch.cat([s_dyn[:1], s_dyn[1:].expand(ds.config.n_balls - 1, 4)])
@@ -519,7 +528,7 @@ def test_joint_smoothing_pulls_noisy_estimates_onto_the_dynamics():
     assert float((kept.seq - noisy).abs().max()) < 2e-3
 
 
-def test_joint_rounds_train_the_gnn_again_on_their_states_and_resume(tmp_path):
+def test_joint_rounds_train_the_gnn_again_on_their_states_and_resume(tmp_path, monkeypatch):
     """Two rounds: each smooths the image model's own estimates (not the last round's states)
     under the last round's GNN and trains the GNN stage again on them; the model rolls out the
     last round's GNN; a resumed run reuses the rounds' states and ends with the same weights."""
@@ -557,10 +566,30 @@ def test_joint_rounds_train_the_gnn_again_on_their_states_and_resume(tmp_path):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
-    with pytest.raises(ValueError, match="smoothed with gains"):  # other gains do not resume these states
+    with pytest.raises(ValueError, match="gains .* against .* now"):  # other gains do not resume these states
         train_pixel(data, run, PixelConfig(perception_steps=4, channels=4, joint_rounds=1, joint_velocity_gain=0.7),
                     TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1),
                     resume=True, progress=False, gifs=0, log=lambda s: None)
+    # nor does a round whose GNN has since trained on (a stage resumed with more steps)
+    info = json.loads((run / "joint-1" / "states.json").read_text())
+    (run / "joint-1" / "states.json").write_text(json.dumps({**info, "dynamics_step": info["dynamics_step"] - 1}))
+    with pytest.raises(ValueError, match="dynamics_step"):
+        _train_tiny(data, run, joint_rounds=2, resume=True)
+    # interrupted while smoothing: the run returns interrupted, and nothing of the round is left half-written
+    import shutil
+
+    import gnn_agent.training.pixel_trainer as pt
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    shutil.rmtree(run / "joint-1")
+    shutil.rmtree(run / "joint-2")
+    monkeypatch.setattr(pt, "smooth_states", interrupt)
+    logs = []
+    result = _train_tiny(data, run, joint_rounds=2, resume=True, log=logs.append)
+    assert result["interrupted"] and any("interrupted while smoothing" in m for m in logs)
+    assert not (run / "joint-1" / "states.json").exists()
 
 
 # ------------------------------------------------------------------ the policy keeps its history

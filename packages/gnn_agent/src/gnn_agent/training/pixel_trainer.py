@@ -14,8 +14,7 @@ Two stages, each resumable, and optional rounds of the joint objective:
    joint objective with the GNN fixed (:func:`smooth_states`: the image model's estimate and
    the dynamics' prediction, each a Gaussian, and the contact labels' likelihood), into
    ``OUT/joint-K/states.npz``, and trains the GNN stage again on them, into
-   ``OUT/joint-K/dynamics`` (coordinate ascent on the joint objective, docs/pixels.md, "Joint
-   objective").
+   ``OUT/joint-K/dynamics`` with the stage's own loss (docs/pixels.md, "Joint objective").
 
 The training path reads :class:`FrameData` only, which has no states: the true
 states of the test split are loaded separately, by :func:`load_eval_states`,
@@ -151,11 +150,14 @@ def smooth_states(net: InteractionNetwork, windows: Windows, position_gain: floa
     loss. The ego's velocity is held at its estimate: that is the env's action rule applied to the
     action (:func:`~gnn_agent.models.perception.velocity_step`), 0 at its contacts, not a reading of
     the frames. No state label enters: the frames' estimates, the actions and the rewards only.
-    L-BFGS on ``chunk`` sequences at a time; -> the windows with the smoothed states, and the
-    sigmas and objective before and after (per sequence)."""
+    L-BFGS on ``chunk`` sequences at a time, on the CPU; -> the windows with the smoothed states,
+    and the sigmas and objective before and after (per sequence)."""
+    for name, g in (("position_gain", position_gain), ("velocity_gain", velocity_gain)):
+        if not 0 < g < 1:
+            raise ValueError(f"{name} must be strictly between 0 and 1, got {g}")
     seq, actions, contacts = windows.seq, windows.actions, windows.contacts
     n_seq, length, n, _ = seq.shape
-    flags = [p.requires_grad for p in net.parameters()]
+    flags, training = [p.requires_grad for p in net.parameters()], net.training
     net.eval()
     for p in net.parameters():
         p.requires_grad_(False)
@@ -186,6 +188,7 @@ def smooth_states(net: InteractionNetwork, windows: Windows, position_gain: floa
     finally:
         for p, flag in zip(net.parameters(), flags):
             p.requires_grad_(flag)
+        net.train(training)
     smoothed = Windows.from_arrays(out, actions, contacts, windows.config)
     return smoothed, {"s_dyn": s_dyn[:2].tolist(), "s_obs": s_obs[:2].tolist(),
                       "objective_before": before / n_seq, "objective_after": after / n_seq}
@@ -438,7 +441,12 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
         if result["interrupted"]:
             break
         # every round weighs the image model's own estimates (train_w), under the last round's GNN
-        smoothed, info = _joint_states(out / f"joint-{k}", out / dyn_dir, train_w, cfg, resume, log)
+        try:
+            smoothed, info = _joint_states(out / f"joint-{k}", out / dyn_dir, train_w, cfg, resume, log)
+        except KeyboardInterrupt:
+            log(f"interrupted while smoothing the states of joint round {k}; continue with --resume")
+            result = {**result, "interrupted": True}
+            break
         dyn_dir = f"joint-{k}/dynamics"
         result = stage(smoothed, dyn_dir, f"states of joint round {k}")
         joint.append(info)
@@ -456,23 +464,28 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
 def _joint_states(directory: Path, dyn_dir: Path, windows: Windows, cfg: PixelConfig, resume: bool,
                   log: Callable[[str], None]) -> tuple[Windows, dict[str, Any]]:
     """One round's training states: :func:`smooth_states` under the previous GNN (its best
-    checkpoint, else its last), kept in ``directory/states.npz`` so that a resumed run reuses them."""
-    path, gains = directory / "states.npz", [cfg.joint_position_gain, cfg.joint_velocity_gain]
+    checkpoint, else its last), kept in ``directory/states.npz``; a resumed run reuses them, and
+    refuses them if they were smoothed with other gains or under another checkpoint or step."""
+    net, meta, used = load_first([p for p in (dyn_dir / "best.json", dyn_dir / "last.json") if p.is_file()]
+                                 or [dyn_dir / "last.json"])
+    path = directory / "states.npz"
+    source = {"gains": [cfg.joint_position_gain, cfg.joint_velocity_gain],
+              "dynamics": used.relative_to(directory.parent).as_posix(),
+              "dynamics_step": meta["state"].get("global_step")}
     if resume and path.is_file() and (directory / "states.json").is_file():
         info = json.loads((directory / "states.json").read_text())
-        if info.get("gains") != gains:
-            raise ValueError(f"{directory}: its states were smoothed with gains {info.get('gains')}, not {gains}; "
-                             "remove the directory (or give its gains) to resume")
+        changed = {k: (info.get(k), v) for k, v in source.items() if info.get(k) != v}
+        if changed:  # its GNN was trained on those states: both would have to be redone
+            raise ValueError(f"{directory}: its states were smoothed with other settings ("
+                             + ", ".join(f"{k} {a} against {b} now" for k, (a, b) in changed.items())
+                             + "); remove the directory to redo the round")
         with np.load(path) as f:
             seq = f["seq"]
         log(f"joint round states from {path}")
         return Windows.from_arrays(seq, windows.actions, windows.contacts, windows.config), info
-    net, _, used = load_first([p for p in (dyn_dir / "best.json", dyn_dir / "last.json") if p.is_file()]
-                              or [dyn_dir / "last.json"])
     t0 = time.perf_counter()
-    smoothed, info = smooth_states(net, windows, *gains)
-    info = {**info, "gains": gains, "dynamics": used.relative_to(directory.parent).as_posix(),
-            "seconds": round(time.perf_counter() - t0, 1)}
+    smoothed, info = smooth_states(net, windows, *source["gains"])
+    info = {**info, **source, "seconds": round(time.perf_counter() - t0, 1)}
     directory.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda p: np.savez(p, seq=smoothed.seq.numpy()))
     write_json(directory / "states.json", info)  # after the states: its presence says they are complete
