@@ -25,13 +25,9 @@ def pretrained_path(preset: str) -> Path:
 def load_model(path: str | Path, device: str = "cpu") -> GNNWorldModel:
     """A GNN world model from a checkpoint (.json, or a run directory: its best checkpoint, or its
     last one if the best is missing or unusable)."""
-    from .training.checkpoint import load_first
+    from .training.checkpoint import load_run
 
-    path = Path(path)
-    candidates = [path]
-    if path.is_dir():
-        candidates = [p for p in (path / "best.json", path / "last.json") if p.is_file()] or [path / "last.json"]
-    net, _, _ = load_first(candidates)
+    net, _, _ = load_run(path)
     return GNNWorldModel(net, device)
 
 

@@ -166,16 +166,14 @@ def export_pixel_model(run: str | os.PathLike, into: str | os.PathLike, name: st
     ``into/name/`` without optimizer state: the image model, the dynamics' best checkpoint (else
     its last) and the index; -> the new ``pixel.json``."""
     from ..storage import check_name
-    from ..training.checkpoint import load_first, save_checkpoint
+    from ..training.checkpoint import load_run, save_checkpoint
     from ..training.pixel_trainer import load_perception, save_perception
 
     check_name(name, "model name")
     index, meta = _index(Path(run))
     root, out = index.parent, Path(into) / name
     encoder, pmeta = load_perception(root / meta["perception"])
-    dyn = root / meta["dynamics"]
-    candidates = [p for p in (dyn / "best.json", dyn / "last.json") if p.is_file()] if dyn.is_dir() else [dyn]
-    net, dmeta, used = load_first(candidates or [dyn / "last.json"])
+    net, dmeta, used = load_run(root / meta["dynamics"])
     save_perception(out, "perception", encoder, {"source": str(root / meta["perception"]), **pmeta["state"]})
     save_checkpoint(out, "dynamics", net, None, {"source": str(used), **{
         k: dmeta["state"].get(k) for k in ("train_config", "global_step", "train_seconds")}})

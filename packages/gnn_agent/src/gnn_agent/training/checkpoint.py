@@ -183,6 +183,15 @@ def load_first(paths: Sequence[str | os.PathLike]) -> tuple[InteractionNetwork, 
     raise errors[0] if errors else CheckpointError("no checkpoint to load")
 
 
+def load_run(path: str | os.PathLike) -> tuple[InteractionNetwork, dict[str, Any], Path]:
+    """A checkpoint ``.json``, or a run directory's best checkpoint (its last one if the best is
+    missing or unusable); -> network, metadata, the path it came from."""
+    path = Path(path)
+    if not path.is_dir():
+        return load_first([path])
+    return load_first([p for p in (path / "best.json", path / "last.json") if p.is_file()] or [path / "last.json"])
+
+
 def load_optimizer(path: str | os.PathLike, optimizer: torch.optim.Optimizer) -> None:
     """Restore optimizer moments and the torch RNG state saved with a checkpoint."""
     json_path, meta = read_meta(path)

@@ -49,7 +49,7 @@ from ..models.perception import REFINE_STEPS, PerceptionConfig, SlotEncoder, inf
 from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION
 from ..options import nonnegative_float, nonnegative_int, open_unit_float, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
-from .checkpoint import CheckpointError, load_first
+from .checkpoint import CheckpointError, load_run
 from .data import Windows
 from .pixel_metrics import perception_metrics
 from .trainer import BATCH_SEED_STRIDE, TrainConfig, train_windows
@@ -171,20 +171,20 @@ def smooth_states(net: InteractionNetwork, windows: Windows, position_gain: floa
             s_dyn = _group_rms(residual(seq, actions, contacts)[0])
         gain = torch.tensor([position_gain] * 2 + [velocity_gain] * 2)
         s_obs = s_dyn * torch.sqrt((1 - gain) / gain)
-        free = torch.ones(n, 4)
-        free[0, 2:] = 0  # the ego's velocity is held
+        scale = s_obs.clone()  # z = x + scale * delta: unit scale for L-BFGS
+        scale[0, 2:] = 0  # the ego's velocity is held
         out, before, after = seq.clone(), 0.0, 0.0
         for c0 in range(0, n_seq, chunk):
             part = slice(c0, min(n_seq, c0 + chunk))
             x, act, con = seq[part], actions[part], contacts[part]
-            delta = torch.zeros_like(x, requires_grad=True)  # z = x + s_obs * delta: unit scale for L-BFGS
+            delta = torch.zeros_like(x, requires_grad=True)
             opt = torch.optim.LBFGS([delta], lr=1, max_iter=iterations, history_size=20,
                                     line_search_fn="strong_wolfe")
-            objective = functools.partial(_joint_objective, residual, opt, x, act, con, delta, s_obs * free, s_dyn)
+            objective = functools.partial(_joint_objective, residual, opt, x, act, con, delta, scale, s_dyn)
             before += objective().item()
             opt.step(objective)
             after += objective().item()
-            out[part] = (x + s_obs * free * delta).detach()
+            out[part] = (x + scale * delta).detach()
     finally:
         for p, flag in zip(net.parameters(), flags):
             p.requires_grad_(flag)
@@ -466,8 +466,7 @@ def _joint_states(directory: Path, dyn_dir: Path, windows: Windows, cfg: PixelCo
     """One round's training states: :func:`smooth_states` under the previous GNN (its best
     checkpoint, else its last), kept in ``directory/states.npz``; a resumed run reuses them, and
     refuses them if they were smoothed with other gains or under another checkpoint or step."""
-    net, meta, used = load_first([p for p in (dyn_dir / "best.json", dyn_dir / "last.json") if p.is_file()]
-                                 or [dyn_dir / "last.json"])
+    net, meta, used = load_run(dyn_dir)
     path = directory / "states.npz"
     source = {"gains": [cfg.joint_position_gain, cfg.joint_velocity_gain],
               "dynamics": used.relative_to(directory.parent).as_posix(),
