@@ -18,9 +18,10 @@ demo: $(STAMP)
 	SDL_VIDEODRIVER=dummy $(VENV)/bin/billiards-env demo --out $(OUT)/env -q
 	$(VENV)/bin/gnn-agent compare --quick --out $(OUT)
 
+# The suite runs on every core (pytest-xdist), each worker on one torch thread (docs/design.md section 8).
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	SDL_VIDEODRIVER=dummy $(PY) -m pytest
+	SDL_VIDEODRIVER=dummy OMP_NUM_THREADS=1 $(PY) -m pytest -n auto
 
 test-slow: $(STAMP)
 	SDL_VIDEODRIVER=dummy $(PY) -m pytest -m slow
