@@ -496,6 +496,90 @@ def test_a_pinned_vehicle_follows_its_given_rows_and_the_others_and_the_collisio
         model.rollout(rows, actions, pinned=(np.array([2, -1]), given[:, :2]))
 
 
+def test_the_rollout_skips_absent_rows_and_repeated_sequences_and_that_changes_nothing():
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    for intent, leader in ((False, True), (True, False)):
+        net = VehicleGNN(DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1],
+                                            absolute_scale=50.0, hidden=16, leader=leader, intent=intent))
+        full, dropping = DrivingWorldModel(net, shortcuts=False), DrivingWorldModel(net)
+        width = full.config.row
+        now, before = rng.normal(0, 5, (3, 10, width)), rng.normal(0, 5, (3, 10, width))
+        for r in (now, before):
+            r[..., 0] = 1.0
+            r[:, [2, 3, 7, 9], 0] = 0.0  # absent from every sequence (their other columns are not zero)
+            r[1, 5, 0] = 0.0  # absent from one sequence only: kept
+            r[..., 5:7] /= np.linalg.norm(r[..., 5:7], axis=-1, keepdims=True)
+        # sequences 3 and 4 repeat 0 and 2 (pin included); 5 is 2 without its pin, 6 is 0 with other actions
+        order = [0, 1, 2, 0, 2, 2, 0]
+        states = with_previous(now, before)[order]
+        actions = np.eye(3)[rng.integers(3, size=(3, 4))][order]
+        actions[6, 1] = actions[6, 1, [1, 2, 0]]
+        given = np.zeros((7, 4, 7))  # node 6 of sequences 2 and 4 pinned: it sits after dropped rows
+        given[[2, 4], :, 0], given[[2, 4], :, 3], given[[2, 4], :, 5] = 1.0, 3.0, 1.0
+        given[[2, 4], :, 1] = np.arange(4.0)
+        pinned = (np.array([-1, -1, 6, -1, 6, -1, -1]), given)
+        seen = []
+        step = net.step
+
+        def counting(frame, *args, seen=seen, step=step):
+            seen.append(tuple(frame.shape[:2]))
+            return step(frame, *args)
+
+        net.step = counting
+        s_full, p_full = full.rollout(states, actions, pinned=pinned)
+        s, p = dropping.rollout(states, actions, pinned=pinned)
+        assert seen == [(7, 10)] * 4 + [(5, 6)] * 4  # 5 distinct sequences; the ego and rows 1, 4, 5, 6, 8
+        assert s.shape == s_full.shape == (7, 4, 10, 2 * width)
+        np.testing.assert_allclose(s, s_full, atol=1e-5)
+        np.testing.assert_allclose(p, p_full, atol=1e-7)
+        assert not s[:, :, [2, 3, 7, 9], :width].any()  # predicted rows of absent vehicles are zero
+        np.testing.assert_allclose(s[2, :, 6, 1] + s[2, :, 0, 1], given[2, :, 1], atol=1e-4)  # the pin's new node
+        assert np.abs(s[5] - s[2]).max() > 1e-3 and np.abs(s[6] - s[0]).max() > 1e-3  # not taken for repeats
+        s_one, _ = dropping.rollout(states[:1], actions[:1])
+        np.testing.assert_allclose(s_one[0], s_full[0], atol=1e-5)
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np, torch
+from gnn_agent.driving.model import DrivingModelConfig, DrivingWorldModel, VehicleGNN
+from gnn_agent.driving.mpc import reserve_heap
+torch.set_num_threads(1)
+padded = reserve_heap() if sys.argv[1] == "pad" else False
+torch.manual_seed(0)
+model = DrivingWorldModel(VehicleGNN(DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1],
+                                                        absolute_scale=50.0, hidden=128)))
+rng = np.random.default_rng(0)
+states = rng.normal(0, 5, (66, 10, 7))
+states[..., 0], states[..., 5], states[..., 6] = 1.0, 1.0, 0.0
+actions = np.eye(3)[rng.integers(3, size=(66, 8))]
+model.rollout(states, actions)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(3):
+    model.rollout(states, actions)
+print(padded, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_the_heap_pad_stops_the_page_faults_of_the_rollouts():
+    """Without it glibc returns the edge tensors' memory after every step and faults it in again
+    (mpc.reserve_heap); a page-fault count, not a time."""
+    import subprocess
+
+    counts = {}
+    for mode in ("default", "pad"):
+        out = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True,
+                             env={"OMP_NUM_THREADS": "1", "PATH": ""}).stdout.split()
+        counts[mode] = (out[0] == "True", int(out[1]))
+    if not counts["pad"][0]:
+        pytest.skip("no glibc mallopt here: reserve_heap is a no-op")
+    if counts["default"][1] < 1000:
+        pytest.skip(f"this malloc keeps the memory by default ({counts['default'][1]} faults in 3 rollouts)")
+    assert counts["pad"][1] < counts["default"][1] / 10, counts
+
+
 def _sharing_pair(horizon: int = 3):
     from gnn_agent.driving import multi
     from gnn_agent.planning import CEMConfig

@@ -363,8 +363,15 @@ class DrivingWorldModel:
 
     any_n = True
 
-    def __init__(self, net: VehicleGNN) -> None:
+    def __init__(self, net: VehicleGNN, shortcuts: bool = True) -> None:
         self.net = net.eval()
+        #: skip what cannot change a rollout (False: compute everything; the tests and
+        #: benchmarks/driving_pair_latency.py compare): a sequence that repeats an earlier one of the
+        #: batch (the same state, actions and pin: a CEM population over a few meta-actions repeats
+        #: itself) is rolled out once, and rows absent from every sequence (masked out of the
+        #: features, the messages and the collision logits) are left out of the GNN's edges and put
+        #: back as zero rows (docs/driving.md section 3.2)
+        self.shortcuts = shortcuts
         self.action_spec = ActionSpec(discrete=not net.config.continuous, dim=net.config.actions)
         self.config = net.config
 
@@ -408,6 +415,24 @@ class DrivingWorldModel:
             raise ValueError(f"states (B, n, {row}) and actions (B, H, {self.action_dim}) expected, got "
                              f"{states.shape} and {actions.shape}")
         self.check_width(states.shape[-1])
+        b, h = actions.shape[:2]
+        self._pins(pinned, b, states.shape[1], h)  # raises on a malformed pin before it is used below
+        if self.shortcuts and b > 1:
+            key = [states.reshape(b, -1), actions.reshape(b, -1)]
+            if pinned is not None:
+                key += [np.asarray(pinned[0]).reshape(b, 1), np.asarray(pinned[1])[:, :h].reshape(b, -1)]
+            _, first, inverse = np.unique(np.concatenate(key, 1), axis=0, return_index=True, return_inverse=True)
+            if len(first) < b:
+                pin = None if pinned is None else (np.asarray(pinned[0])[first], np.asarray(pinned[1])[first])
+                s, p = self._rollout(states[first], actions[first], pin)
+                inverse = inverse.reshape(-1)
+                return s[inverse], p[inverse]
+        return self._rollout(states, actions, pinned)
+
+    def _rollout(self, states: np.ndarray, actions: np.ndarray,
+                 pinned: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rollout` of checked inputs, every sequence computed."""
+        row = self.config.row
         rows = torch.as_tensor(states, dtype=torch.float64)
         frame, mask, origin = rows_to_frame(rows[..., :ROW])
         intent = rows[..., ROW:row].float() if self.intent else None  # carried unchanged through the rollout
@@ -418,6 +443,14 @@ class DrivingWorldModel:
         frame, origin = frame.float(), origin.float()
         a = torch.as_tensor(actions, dtype=torch.float32)
         pin_b, pin_n, pin_rows = self._pins(pinned, states.shape[0], states.shape[1], a.shape[1])
+        keep = mask.any(0)
+        keep[pin_n] = True
+        keep = torch.nonzero(keep).squeeze(1) if self.shortcuts else torch.arange(mask.shape[1])
+        if len(keep) < mask.shape[1]:
+            frame, mask = frame[:, keep], mask[:, keep]
+            prev, prev_mask = (None, None) if prev is None else (prev[:, keep], prev_mask[:, keep])
+            intent = None if intent is None else intent[:, keep]
+            pin_n = torch.searchsorted(keep, pin_n)
         out, probs = [], []
         last = rows[..., :row].float()
         for t in range(a.shape[1]):
@@ -425,9 +458,11 @@ class DrivingWorldModel:
             if len(pin_b):  # the pinned vehicles' given rows, in this step's coordinates
                 r = pin_rows[:, t]
                 nxt[pin_b, pin_n] = torch.cat([r[:, 1:3] - origin[pin_b], r[:, 3:ROW]], -1)
-            now = frame_to_rows(nxt, mask, origin)
+            kept = frame_to_rows(nxt, mask, origin)
             if intent is not None:
-                now = torch.cat([now, intent * mask[..., None]], -1)
+                kept = torch.cat([kept, intent * mask[..., None]], -1)
+            now = kept.new_zeros(kept.shape[0], states.shape[1], row)
+            now[:, keep] = kept
             out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * row else now)
             probs.append(collision_probability(log_no))
             last = now

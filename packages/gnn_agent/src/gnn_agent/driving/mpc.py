@@ -38,6 +38,25 @@ from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
 from .adapter import align_previous, make_env, render, scene
 
+#: bytes of freed memory that :func:`reserve_heap` asks malloc to keep at the top of the heap
+HEAP_PAD = 64 << 20
+
+
+def reserve_heap(pad: int = HEAP_PAD) -> bool:
+    """Ask the C library's malloc to keep ``pad`` bytes of freed memory at the top of the heap (glibc's
+    ``mallopt(M_TOP_PAD)``, a setting of the whole process). The vehicle GNN's rollouts allocate and free
+    edge tensors of a few MB per step; glibc's default hands that memory back to the system after each
+    and takes it again with a page fault per 4 KB page, which on the 2-core VM was 40% of a rollout's
+    time (docs/driving.md section 3.2). The driving comparison calls it; call it once in a process
+    that plans in traffic. Returns False where there is no ``mallopt`` (not glibc) or it refused."""
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(-2, int(pad)))  # -2: M_TOP_PAD in glibc's malloc.h
+
 
 def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
     return np.clip((x - low) / (high - low), 0.0, 1.0)

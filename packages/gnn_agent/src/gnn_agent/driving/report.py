@@ -34,7 +34,7 @@ from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_j
 from . import baselines, data, multi, train
 from .adapter import DEFAULT_INTENT, SCENES, scene
 from .model import load_model, save_model
-from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, run_episode, summarize
+from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, reserve_heap, run_episode, summarize
 from .oracle import OracleDriver
 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
@@ -174,6 +174,7 @@ def _baseline(out: Path, name: str, algo: str, steps: int, seed: int, note=None)
 
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
     s, cfg = scene(settings.scene), settings
+    reserve_heap()  # the GNN's rollouts without a page fault per freed page (mpc.reserve_heap)
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
     for flag, on in (("--pair-shared", cfg.pair_shared), ("--pair-joint", cfg.pair_joint)):
