@@ -1,5 +1,8 @@
 """Where the GNN-MPC decision time goes on highway-fast-v0 (docs/driving.md section 3).
 
+Pads the heap as the comparison does (driving.mpc.reserve_heap, since the seventeenth session; the
+figures of docs/driving.md section 3 from before it were taken without).
+
     OMP_NUM_THREADS=1 python benchmarks/driving_latency.py reports/driving/highway/model.safetensors \
         data/driving/highway-test.npz
 """
@@ -11,9 +14,10 @@ import numpy as np
 import torch
 
 from gnn_agent.driving import data, load_model
-from gnn_agent.driving.mpc import MPCDriver, driving_cost
+from gnn_agent.driving.mpc import MPCDriver, driving_cost, reserve_heap
 
 torch.set_num_threads(1)
+reserve_heap()
 model = load_model(sys.argv[1])
 states = data.kinematics_rows(data.load(sys.argv[2]).rows[:30, 0])
 actions = np.eye(5)[np.random.default_rng(0).integers(5, size=(67, 5))]

@@ -739,7 +739,10 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
     cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
                           population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3,
                           pair_shared=True, pair_joint=True)
+    padded = []
+    monkeypatch.setattr(report, "reserve_heap", lambda: padded.append(True))
     result = report.run(cfg, tmp_path, log=lambda *_: None)
+    assert padded == [True]  # the comparison pads the heap once (mpc.reserve_heap)
     assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared",
                                                           "gnn-mpc-joint"]
     for r in result["pair_rows"]:
