@@ -568,6 +568,8 @@ def test_the_heap_pad_stops_the_page_faults_of_the_rollouts():
     (mpc.reserve_heap); a page-fault count, not a time."""
     import subprocess
 
+    from gnn_agent.driving.mpc import reserve_heap
+
     counts = {}
     for mode in ("default", "pad"):
         out = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True,
@@ -575,6 +577,8 @@ def test_the_heap_pad_stops_the_page_faults_of_the_rollouts():
         counts[mode] = (out[0] == "True", int(out[1]))
     if not counts["pad"][0]:
         pytest.skip("no glibc mallopt here: reserve_heap is a no-op")
+    with pytest.raises(ValueError, match="pad"):
+        reserve_heap(2**40)
     if counts["default"][1] < 1000:
         pytest.skip(f"this malloc keeps the memory by default ({counts['default'][1]} faults in 3 rollouts)")
     assert counts["pad"][1] < counts["default"][1] / 10, counts
@@ -740,9 +744,10 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
                           population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3,
                           pair_shared=True, pair_joint=True)
     padded = []
-    monkeypatch.setattr(report, "reserve_heap", lambda: padded.append(True))
+    monkeypatch.setattr(report, "reserve_heap", lambda: padded.append(True) or True)
     result = report.run(cfg, tmp_path, log=lambda *_: None)
-    assert padded == [True]  # the comparison pads the heap once (mpc.reserve_heap)
+    assert padded == [True] and result["heap_pad"] is True  # the comparison pads the heap once (mpc.reserve_heap)
+    assert "heap pad on" in (tmp_path / "report.md").read_text()
     assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared",
                                                           "gnn-mpc-joint"]
     for r in result["pair_rows"]:

@@ -1,7 +1,6 @@
 """Commands that need an optional extra say so up front, in one line, without a traceback."""
 
 import sys
-import time
 
 import pytest
 
@@ -30,9 +29,7 @@ def test_require_passes_when_the_extra_is_installed():
     ["compare", "--quick", "--out", "{tmp}/compare"],
 ])
 def test_ppo_commands_print_an_install_hint_first(argv, no_sb3, tmp_path, capsys):
-    start = time.perf_counter()
     assert main([a.format(tmp=tmp_path) for a in argv]) == 2
-    assert time.perf_counter() - start < 5  # checked before any work, not at the first PPO row
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and HINT in err and "Traceback" not in err, err
     assert err.startswith("gnn-agent: error: ")

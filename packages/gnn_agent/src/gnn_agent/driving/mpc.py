@@ -28,6 +28,7 @@ highway-env's on-road factor, which only a continuous ego can make 0).
 from __future__ import annotations
 
 import functools
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,22 +41,32 @@ from .adapter import align_previous, make_env, render, scene
 
 #: bytes of freed memory that :func:`reserve_heap` asks malloc to keep at the top of the heap
 HEAP_PAD = 64 << 20
+#: blocks below this size come from the heap, not from a mapping of their own (glibc's largest threshold)
+MMAP_THRESHOLD = 32 << 20
 
 
 def reserve_heap(pad: int = HEAP_PAD) -> bool:
-    """Ask the C library's malloc to keep ``pad`` bytes of freed memory at the top of the heap (glibc's
-    ``mallopt(M_TOP_PAD)``, a setting of the whole process). The vehicle GNN's rollouts allocate and free
-    edge tensors of a few MB per step; glibc's default hands that memory back to the system after each
-    and takes it again with a page fault per 4 KB page, which on the 2-core VM was 40% of a rollout's
-    time (docs/driving.md section 3.2). The driving comparison calls it; call it once in a process
-    that plans in traffic. Returns False where there is no ``mallopt`` (not glibc) or it refused."""
+    """Ask glibc's malloc to keep ``pad`` bytes of freed memory at the top of the heap and to serve
+    blocks under 32 MB from the heap (``mallopt(M_TOP_PAD)`` and ``mallopt(M_MMAP_THRESHOLD)``, settings
+    of the whole process). The vehicle GNN's rollouts allocate and free edge tensors of a few MB per
+    step; glibc's default hands that memory back to the system after each and takes it again with a
+    page fault per 4 KB page, which on the 2-core VM was 40% of a rollout's time (docs/driving.md
+    section 3). The threshold is set too because setting the pad alone freezes glibc's self-adjusting
+    threshold wherever it stands, which depends on what the process allocated before. The driving
+    comparison calls it; call it once in a process that plans in traffic. Returns whether both were
+    set: False off Linux, where there is no ``mallopt`` (not glibc), or where it refused."""
+    if not 0 <= pad < 2**31:
+        raise ValueError(f"pad: bytes in [0, 2**31), got {pad}")
+    if not sys.platform.startswith("linux"):
+        return False
     import ctypes
 
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):
         return False
-    return bool(mallopt(-2, int(pad)))  # -2: M_TOP_PAD in glibc's malloc.h
+    # -3: M_MMAP_THRESHOLD, -2: M_TOP_PAD in glibc's malloc.h
+    return bool(mallopt(-3, MMAP_THRESHOLD)) and bool(mallopt(-2, int(pad)))
 
 
 def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:

@@ -174,7 +174,6 @@ def _baseline(out: Path, name: str, algo: str, steps: int, seed: int, note=None)
 
 def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | os.PathLike | None = None) -> dict:
     s, cfg = scene(settings.scene), settings
-    reserve_heap()  # the GNN's rollouts without a page fault per freed page (mpc.reserve_heap)
     if cfg.pair_episodes and s.name != multi.SCENE:
         raise ValueError(f"--pair-episodes is for --scene {multi.SCENE} ({multi.ENV_ID}), not {s.name}")
     for flag, on in (("--pair-shared", cfg.pair_shared), ("--pair-joint", cfg.pair_joint)):
@@ -193,6 +192,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
             raise ValueError(f"--scene {s.name} (continuous actions) runs the methods random, idle (the zero action), "
                              f"ppo and gnn-mpc, not {bad}: pass --methods random,idle,ppo,gnn-mpc")
     require("driving")  # before minutes of recording and training, not at the first row that needs it
+    padded = reserve_heap()  # the GNN's rollouts without a page fault per freed page (mpc.reserve_heap)
     if any(baselines.parse(m, 1) for m in cfg.method_list()):
         require("ppo")
     out = Path(out)
@@ -292,7 +292,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         write_gif(out / "gnn-mpc.gif", gif.frames, fps=3)
     result = {"settings": asdict(cfg), "scene": asdict(s), "metrics": metrics, "rows": rows, "pair_rows": pair_rows,
               "steps_trained": model.steps_trained, "timings_s": timings,
-              "seconds": round(time.perf_counter() - t0, 1), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
+              "seconds": round(time.perf_counter() - t0, 1), "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+              "heap_pad": padded}
     write_json(out / "rows.json", result)
     if rows:
         _plot(rows, out / "returns.png", s)
@@ -344,7 +345,10 @@ def _markdown(result: dict, gif: bool) -> str:
                 if continuous else "sticky random actions")
              + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "
              f"{cfg['unroll']}); {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
-             f"{result['machine']}; {result['seconds']:.0f} s in all."
+             f"{result['machine']}; {result['seconds']:.0f} s in all"
+             + ("" if "heap_pad" not in result else "; heap pad " + ("on" if result["heap_pad"] else "off (no glibc)")
+                + " for the episodes played in this run (driving.mpc.reserve_heap; reused episodes keep their times)")
+             + "."
              + (" Intent on: every row has highway-env's observe_intentions columns (cos_d, sin_d), which the GNN "
                 "reads and GNN-MPC observes; the default env does not show them." if cfg.get("intent") else ""), "",
              "## World model (test recording, seed 100000)", "",
