@@ -421,11 +421,15 @@ class DrivingWorldModel:
             key = [states.reshape(b, -1), actions.reshape(b, -1)]
             if pinned is not None:
                 key += [np.asarray(pinned[0]).reshape(b, 1), np.asarray(pinned[1])[:, :h].reshape(b, -1)]
-            _, first, inverse = np.unique(np.concatenate(key, 1), axis=0, return_index=True, return_inverse=True)
+            seen: dict[bytes, int] = {}  # a row's bytes -> its place among the distinct rows (np.unique: 30x slower)
+            first, inverse = [], np.empty(b, dtype=np.intp)
+            for i, r in enumerate(np.ascontiguousarray(np.concatenate(key, 1, dtype=np.float64))):
+                inverse[i] = j = seen.setdefault(r.tobytes(), len(first))
+                if j == len(first):
+                    first.append(i)
             if len(first) < b:
                 pin = None if pinned is None else (np.asarray(pinned[0])[first], np.asarray(pinned[1])[first])
                 s, p = self._rollout(states[first], actions[first], pin)
-                inverse = inverse.reshape(-1)
                 return s[inverse], p[inverse]
         return self._rollout(states, actions, pinned)
 
