@@ -370,7 +370,7 @@ class DrivingWorldModel:
         #: batch (the same state, actions and pin: a CEM population over a few meta-actions repeats
         #: itself) is rolled out once, and rows absent from every sequence (masked out of the
         #: features, the messages and the collision logits) are left out of the GNN's edges and put
-        #: back as zero rows (docs/driving.md section 3.2)
+        #: back as zero rows (docs/driving.md section 3, "Two things a rollout no longer does")
         self.shortcuts = shortcuts
         self.action_spec = ActionSpec(discrete=not net.config.continuous, dim=net.config.actions)
         self.config = net.config

@@ -346,7 +346,7 @@ def _markdown(result: dict, gif: bool) -> str:
              + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "
              f"{cfg['unroll']}); {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all"
-             + ("" if "heap_pad" not in result else "; heap pad " + ("on" if result["heap_pad"] else "off (no glibc)")
+             + ("" if "heap_pad" not in result else "; heap pad " + ("on" if result["heap_pad"] else "off (no glibc mallopt)")
                 + " for the episodes played in this run (driving.mpc.reserve_heap; reused episodes keep their times)")
              + "."
              + (" Intent on: every row has highway-env's observe_intentions columns (cos_d, sin_d), which the GNN "
