@@ -421,12 +421,7 @@ class DrivingWorldModel:
             key = [states.reshape(b, -1), actions.reshape(b, -1)]
             if pinned is not None:
                 key += [np.asarray(pinned[0]).reshape(b, 1), np.asarray(pinned[1])[:, :h].reshape(b, -1)]
-            seen: dict[bytes, int] = {}  # a row's bytes -> its place among the distinct rows (np.unique: 30x slower)
-            first, inverse = [], np.empty(b, dtype=np.intp)
-            for i, r in enumerate(np.ascontiguousarray(np.concatenate(key, 1, dtype=np.float64))):
-                inverse[i] = j = seen.setdefault(r.tobytes(), len(first))
-                if j == len(first):
-                    first.append(i)
+            first, inverse = _distinct_rows(np.concatenate(key, 1, dtype=np.float64))
             if len(first) < b:
                 pin = None if pinned is None else (np.asarray(pinned[0])[first], np.asarray(pinned[1])[first])
                 s, p = self._rollout(states[first], actions[first], pin)
@@ -447,10 +442,11 @@ class DrivingWorldModel:
         frame, origin = frame.float(), origin.float()
         a = torch.as_tensor(actions, dtype=torch.float32)
         pin_b, pin_n, pin_rows = self._pins(pinned, states.shape[0], states.shape[1], a.shape[1])
-        keep = mask.any(0)
-        keep[pin_n] = True
-        keep = torch.nonzero(keep).squeeze(1) if self.shortcuts else torch.arange(mask.shape[1])
-        if len(keep) < mask.shape[1]:
+        present = mask.any(0)
+        present[pin_n] = True
+        dropped = self.shortcuts and not bool(present.all())
+        if dropped:
+            keep = torch.nonzero(present).squeeze(1)
             frame, mask = frame[:, keep], mask[:, keep]
             prev, prev_mask = (None, None) if prev is None else (prev[:, keep], prev_mask[:, keep])
             intent = None if intent is None else intent[:, keep]
@@ -465,8 +461,10 @@ class DrivingWorldModel:
             kept = frame_to_rows(nxt, mask, origin)
             if intent is not None:
                 kept = torch.cat([kept, intent * mask[..., None]], -1)
-            now = kept.new_zeros(kept.shape[0], states.shape[1], row)
-            now[:, keep] = kept
+            now = kept
+            if dropped:  # the absent rows back, as zeros
+                now = kept.new_zeros(kept.shape[0], states.shape[1], row)
+                now[:, keep] = kept
             out.append(torch.cat([now, last], -1) if states.shape[-1] == 2 * row else now)
             probs.append(collision_probability(log_no))
             last = now
@@ -490,6 +488,18 @@ class DrivingWorldModel:
         pin_b = np.flatnonzero(index >= 0)
         return (torch.as_tensor(pin_b), torch.as_tensor(index[pin_b]),
                 torch.as_tensor(given[pin_b, :h, :ROW], dtype=torch.float32))
+
+
+def _distinct_rows(key: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """The first index of each distinct row of ``key`` (B, k), and each row's place among them (B,);
+    rows are compared by their bytes (np.unique along an axis was 30 times slower on the planner's batches)."""
+    seen: dict[bytes, int] = {}
+    first, inverse = [], np.empty(len(key), dtype=np.intp)
+    for i, r in enumerate(np.ascontiguousarray(key)):
+        inverse[i] = j = seen.setdefault(r.tobytes(), len(first))
+        if j == len(first):
+            first.append(i)
+    return first, inverse
 
 
 # ------------------------------------------------------------------ files
