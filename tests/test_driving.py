@@ -13,10 +13,12 @@ import torch
 from gnn_agent.driving import data, mpc, train
 from gnn_agent.driving.adapter import align_previous, graph, kinematics_config, make_env, road_rows, scene
 from gnn_agent.driving.model import (
+    FAR_LOGIT,
     HISTORY_FEATURES,
     DrivingModelConfig,
     DrivingWorldModel,
     VehicleGNN,
+    constant_velocity,
     frame_to_rows,
     load_model,
     rows_to_frame,
@@ -294,6 +296,54 @@ def test_model_config_and_shapes_without_highway_env():
     with pytest.raises(ValueError, match="actions"):
         model.rollout(states, np.zeros((2, 3, 4)))
 
+
+
+def test_the_step_sums_the_messages_it_would_send_edge_by_edge_and_trains_the_same():
+    # the step applies the edge MLP's last layer once per receiver (to the sum of the edges' hidden
+    # activations, plus the bias once per edge): against the messages computed on every edge and summed,
+    # with absent vehicles and a leader and history, the same next frames, collision log-odds and gradients
+    torch.manual_seed(0)
+    cfg = DrivingModelConfig(scene="intersection", actions=3, absolute_axes=[0, 1], absolute_scale=50.0,
+                             hidden=16, leader=True)
+    net = VehicleGNN(cfg)
+    for p in net.parameters():  # biases away from zero, so that a bias counted per receiver or per node fails
+        torch.nn.init.normal_(p, std=0.2)
+    b, n = 5, 7
+    frame = torch.randn(b, n, 6) * 5
+    frame[..., 4:6] /= frame[..., 4:6].norm(dim=-1, keepdim=True)
+    mask = torch.rand(b, n) > 0.3
+    mask[:, 0] = True
+    mask[0] = True
+    mask[1, 1:] = False  # the ego alone: no edges at all
+    frame = frame * mask[..., None]
+    origin, action = torch.randn(b, 2), torch.eye(3)[torch.tensor([0, 1, 2, 1, 0])]
+    prev = (frame + torch.randn(b, n, 6) * 0.1) * mask[..., None]
+
+    def reference(net):  # the messages of every edge, masked and summed: the layout before the shortcut
+        x = net.node_features(frame, mask, origin, action, prev, mask)
+        e = net.edge_features(frame)
+        edge_mask = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool)
+        pre = net.w_recv(x)[:, :, None] + net.w_send(x)[:, None, :] + net.w_edge(e)
+        msg = net.edge_mlp(torch.relu(pre)) * edge_mask[..., None]
+        out = net.node_mlp(torch.cat([x, msg.sum(2)], dim=-1)) * net.node_std(n)
+        nxt = constant_velocity(frame, cfg.dt) + out
+        head = nxt[..., 4:6] / torch.sqrt((nxt[..., 4:6] ** 2).sum(-1, keepdim=True) + 1e-9)
+        nxt = torch.cat([nxt[..., :4], head], dim=-1) * mask[..., None]
+        logits = net.contact_mlp(msg[:, 0, 1:]).squeeze(-1)
+        logits = torch.where(edge_mask[:, 0, 1:], logits, torch.full_like(logits, FAR_LOGIT))
+        return nxt, torch.nn.functional.logsigmoid(-logits).sum(-1)
+
+    got, want = net.step(frame, mask, origin, action, prev, mask), reference(net)
+    for g, w in zip(got, want):
+        assert torch.allclose(g, w, rtol=1e-5, atol=1e-4), (g - w).abs().max()
+    assert abs(float(got[1][1].detach())) < 1e-9  # no other vehicle: no collision
+    grads = []
+    for fn in (lambda: net.step(frame, mask, origin, action, prev, mask), lambda: reference(net)):
+        net.zero_grad()
+        nxt, log_no = fn()
+        (nxt.square().sum() + log_no.sum()).backward()
+        grads.append(torch.cat([p.grad.flatten() for p in net.parameters()]))
+    assert torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-4) and grads[0].abs().sum() > 0
 
 @needs_highway
 def test_frames_are_drawn_under_the_dummy_video_driver(monkeypatch):

@@ -300,14 +300,23 @@ class VehicleGNN(nn.Module):
         e = self.edge_features(frame)
         edge_mask = mask[:, :, None] & mask[:, None, :] & ~torch.eye(n, dtype=torch.bool, device=frame.device)
         pre = self.w_recv(x)[:, :, None] + self.w_send(x)[:, None, :] + self.w_edge(e)
-        msg = self.edge_mlp(torch.relu(pre)) * edge_mask[..., None]  # (B, n, n, H), message j -> i
-        out = self.node_mlp(torch.cat([x, msg.sum(2)], dim=-1)) * self.node_std(n)
+        # the edge MLP's last layer is linear, so it commutes with the sum over senders: the sum of the
+        # messages j -> i is that layer applied once per receiver to the sum of its edges' hidden
+        # activations, plus its bias once per edge; the messages themselves are needed only for the
+        # ego's edges (the collision head). The same function as the layer on every edge, at about half
+        # the edge MLP's cost (docs/driving.md section 3).
+        first, last = self.edge_mlp[0], self.edge_mlp[-1]
+        hidden = torch.relu_(first(torch.relu_(pre)))  # (B, n, n, H), edge j -> i (in place: no copies kept)
+        weight = edge_mask.to(hidden.dtype)  # the masked sum over senders as one batched matrix product
+        summed = torch.bmm(weight.reshape(b * n, 1, n), hidden.reshape(b * n, n, -1)).reshape(b, n, -1)
+        agg = nn.functional.linear(summed, last.weight) + weight.sum(2, keepdim=True) * last.bias
+        out = self.node_mlp(torch.cat([x, agg], dim=-1)) * self.node_std(n)
         prior = constant_velocity(frame, self.config.dt)
         nxt = prior + out
         head = nxt[..., 4:6]
         head = head / torch.sqrt((head**2).sum(-1, keepdim=True) + 1e-9)
         nxt = torch.cat([nxt[..., :4], head], dim=-1) * mask[..., None]
-        logits = self.contact_mlp(msg[:, 0, 1:]).squeeze(-1)
+        logits = self.contact_mlp(last(hidden[:, 0, 1:])).squeeze(-1)  # the ego's messages (absent: replaced)
         logits = torch.where(edge_mask[:, 0, 1:], logits, torch.full_like(logits, FAR_LOGIT))
         return nxt, torch.nn.functional.logsigmoid(-logits).sum(-1)
 
