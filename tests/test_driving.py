@@ -145,6 +145,37 @@ def test_windows_follow_the_same_vehicles(tiny, tmp_path):
 
 
 @needs_highway
+def test_a_pair_recording_has_each_cars_windows_around_itself():
+    # intersection-multi-agent-v0: every step gives a window for each controlled car, whose ego row is that
+    # car (the south car drives north, -y; the west car east, +x), the other car among its vehicles
+    w = data.record("intersection", 60, seed=0, pair=True)
+    assert w.meta["pair"] and w.meta["env_id"] == "intersection-multi-agent-v0" and len(w) >= 60
+    first = w.rows[w.step == 0, 0, 0]  # each car's ego row at the start of each episode
+    assert len(first) == 2 * w.meta["episodes"]
+    south, west = first[0::2], first[1::2]
+    assert (south[:, 4] < -5).all() and (south[:, 2] > 20).all()  # on the south approach, driving north
+    assert (west[:, 3] > 5).all() and (west[:, 1] < -20).all()  # on the west approach, driving east
+    # within a car's windows, step t's first look ahead is step t + 1's start (the same car)
+    same = (w.step[1:] == w.step[:-1] + 1) & w.valid[:-1, 1]
+    np.testing.assert_allclose(w.rows[:-1][same, 1, 0], w.rows[1:][same, 0, 0], atol=1e-4)
+    # the other controlled car is in each car's rows at its own position
+    car0 = np.where(w.step == 0)[0][:2]
+    for i, j in ((car0[0], car0[1]), (car0[1], car0[0])):
+        rows = w.rows[i, 0]
+        assert np.abs(rows[1:, 1:3] - w.rows[j, 0, 0, 1:3]).sum(-1).min() < 1e-3
+    single = data.record("intersection", 20, seed=0)
+    assert "pair" not in single.meta and single.meta["env_id"] == "intersection-v0"
+    both = data.concatenate([single, w])
+    assert len(both) == len(single) + len(w) and both.meta["transitions"] == single.meta["transitions"] + len(w)
+    assert np.array_equal(both.rows[len(single):], w.rows) and np.array_equal(both.prev[:len(single)], single.prev)
+    assert np.array_equal(both.step, np.concatenate([single.step, w.step])) and both.meta["parts"][1]["pair"]
+    with pytest.raises(ValueError, match="one scene"):
+        data.concatenate([single, data.record("highway", 10)])
+    with pytest.raises(ValueError, match="intersection"):
+        data.record("highway", 10, pair=True)
+
+
+@needs_highway
 def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
     torch.set_num_threads(1)
     net = train.train(tiny, train.TrainConfig(steps=500, batch=32, hidden=32, unroll=1), log=None)
@@ -792,10 +823,16 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     cfg = report.Settings(scene="intersection", transitions=40, test_transitions=20, train_steps=5, episodes=1,
                           population=8, iterations=1, methods="random,idle,gnn-mpc", pair_episodes=3,
-                          pair_shared=True, pair_joint=True)
-    padded = []
+                          pair_shared=True, pair_joint=True, pair_transitions=30)
+    padded, lines = [], []
     monkeypatch.setattr(report, "reserve_heap", lambda: padded.append(True) or True)
-    result = report.run(cfg, tmp_path, log=lambda *_: None)
+    result = report.run(cfg, tmp_path, log=lines.append)
+    # the pair scene's windows are recorded and trained on beside intersection-v0's, and are in the model's key
+    pair_w = data.load(tmp_path / "intersection-pair-train.npz")
+    assert pair_w.meta["pair"] and len(pair_w) >= 30
+    assert f"intersection: {40 + len(pair_w)} train / 20 test windows" in lines
+    assert json.loads((tmp_path / "model.safetensors.key.json").read_text())["pair_transitions"] == 30
+    assert "and 30 windows of the two controlled cars" in (tmp_path / "report.md").read_text()
     assert padded == [True] and result["heap_pad"] is True  # the comparison pads the heap once (mpc.reserve_heap)
     assert "heap pad on" in (tmp_path / "report.md").read_text()
     assert [r["method"] for r in result["pair_rows"]] == ["random", "idle", "gnn-mpc", "gnn-mpc-shared",
@@ -821,6 +858,9 @@ def test_the_pair_report_counts_crashes_and_arrivals_per_car(tmp_path, monkeypat
         report.run(report.Settings(scene="intersection", methods="gnn-mpc", pair_episodes=3, pair_joint=True,
                                    arrival_reward=1.0), tmp_path / "arrival")
     assert not (tmp_path / "arrival").exists()
+    with pytest.raises(ValueError, match="--pair-transitions records intersection-multi-agent-v0"):
+        report.run(report.Settings(scene="highway", methods="idle", pair_transitions=30), tmp_path / "highway")
+    assert not (tmp_path / "highway").exists()
     for flag in ("shared", "joint"):
         with pytest.raises(ValueError, match=f"--pair-{flag}"):
             report.run(report.Settings(scene="intersection", methods="idle", pair_episodes=3,

@@ -136,12 +136,25 @@ def data_policy(s, rng: np.random.Generator) -> Callable:
 
 
 def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
-           progress: Callable[[int], None] | None = None, intent: bool = DEFAULT_INTENT) -> Windows:
-    """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` env steps are
-    recorded; one window per step. ``policy(rows, rng) -> action`` overrides the data policy;
-    ``intent``: rows with the intent columns (module docstring)."""
+           progress: Callable[[int], None] | None = None, intent: bool = DEFAULT_INTENT,
+           pair: bool = False) -> Windows:
+    """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` windows are
+    recorded; one window per step and ego. ``policy(rows, rng) -> action`` overrides the data policy;
+    ``intent``: rows with the intent columns (module docstring). ``pair`` (the intersection only):
+    the episodes are intersection-multi-agent-v0's (:mod:`~gnn_agent.driving.multi`), each of its two
+    controlled cars driven by a data policy of its own, and every step gives a window for each car,
+    its rows around itself (the other controlled car one of its vehicles): the egos of the west
+    approach, which intersection-v0 never has."""
     s = scene(name)
-    env = make_env(s, intent=intent)
+    env_id = s.env_id
+    if pair:
+        from . import multi
+
+        if s.name != multi.SCENE:
+            raise ValueError(f"a pair recording is of {multi.ENV_ID}: scene {multi.SCENE}, not {s.name}")
+        env, env_id = multi.make_env(intent=intent), multi.ENV_ID
+    else:
+        env = make_env(s, intent=intent)
     width = row_width(intent)
     rng = np.random.default_rng(seed)
     out_rows, out_act, out_crash, out_valid, out_prev, out_step = [], [], [], [], [], []
@@ -150,59 +163,93 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
         env.reset(seed=seed + episode)
         episode += 1
         u = env.unwrapped
-        act = data_policy(s, rng)
-        snaps, tracked, actions, crashes = [], [], [], []
-        last, finished = s.idle_action(), False
+        egos = list(u.controlled_vehicles) if pair else [u.vehicle]
+        acts = [data_policy(s, rng) for _ in egos]
+        snaps: list[dict] = []
+        tracked: list[list] = [[] for _ in egos]
+        actions: list[list] = [[] for _ in egos]
+        crashes: list[list] = [[] for _ in egos]
+        last, finished = [s.idle_action()] * len(egos), False
         while not finished and done_steps < transitions:
-            rows, vehicles = road_rows(env, s.nodes, intent=intent)
             snaps.append({id(v): vehicle_row(v, intent=intent) for v in u.road.vehicles})
-            tracked.append(vehicles)
-            a = act(len(actions), last, rows) if policy is None else policy(rows, rng)
-            a = np.asarray(a, dtype=np.float64) if s.continuous else int(a)
-            _, _, terminated, truncated, info = env.step(a)
-            actions.append(a)
-            crashes.append(bool(info["crashed"]))
-            last, finished = a, terminated or truncated
-            done_steps += 1
+            now = []
+            for e, ego in enumerate(egos):
+                rows, vehicles = road_rows(env, s.nodes, vehicle=ego, intent=intent)
+                tracked[e].append(vehicles)
+                a = acts[e](len(actions[e]), last[e], rows) if policy is None else policy(rows, rng)
+                now.append(np.asarray(a, dtype=np.float64) if s.continuous else int(a))
+            _, _, terminated, truncated, info = env.step(tuple(now) if pair else now[0])
+            for e, ego in enumerate(egos):  # the episode ends at a crash, so a car crashed is one that did now
+                actions[e].append(now[e])
+                crashes[e].append(bool(ego.crashed) if pair else bool(info["crashed"]))
+            last, finished = now, terminated or truncated
+            done_steps += len(egos)
             if progress:
-                progress(1)
+                progress(len(egos))
         snaps.append({id(v): vehicle_row(v, intent=intent) for v in u.road.vehicles})
-        steps = len(actions)
-        for t in range(steps):
-            win = np.zeros((horizon + 1, s.nodes, width))
-            for k in range(min(horizon, steps - t) + 1):
-                snap = snaps[t + k]
-                for i, v in enumerate(tracked[t]):
-                    if id(v) in snap:
-                        win[k, i] = snap[id(v)]
-            n_valid = min(horizon, steps - t)
-            a = np.stack([s.idle_action()] * horizon)
-            a[:n_valid] = actions[t:t + n_valid]
-            c = np.zeros(horizon)
-            c[:n_valid] = crashes[t:t + n_valid]
-            out_rows.append(win)
-            out_act.append(a)
-            out_crash.append(c)
-            out_valid.append(np.arange(horizon) < n_valid)
-            prev = np.zeros((s.nodes, width))
-            if t > 0:  # the vehicles that the observation of t - 1 showed too, as they were then
-                seen = {id(v) for v in tracked[t - 1]}
-                for i, v in enumerate(tracked[t]):
-                    if id(v) in seen:
-                        prev[i] = snaps[t - 1][id(v)]
-            out_prev.append(prev)
-            out_step.append(t)
+        for e in range(len(egos)):
+            for out, part in zip((out_rows, out_act, out_crash, out_valid, out_prev, out_step),
+                                 _episode_windows(s, snaps, tracked[e], actions[e], crashes[e], horizon, width)):
+                out.extend(part)
     env.close()
     default = "smooth-random" if s.continuous else "sticky-random"
-    meta = {"scene": s.name, "env_id": s.env_id, "nodes": s.nodes, "actions": s.actions, "seed": seed,
-            "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": default
+    meta = {"scene": s.name, "env_id": env_id, "nodes": s.nodes, "actions": s.actions,
+            "seed": seed, "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": default
             if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}
     if intent:  # only where on: the files without it keep their meta
         meta["intent"] = True
+    if pair:
+        meta["pair"] = True
     return Windows(np.stack(out_rows).astype(np.float32),
                    np.stack(out_act).astype(np.float32 if s.continuous else np.int64),
                    np.stack(out_crash).astype(np.float32), np.stack(out_valid), meta,
                    np.stack(out_prev).astype(np.float32), np.array(out_step, dtype=np.int64))
+
+
+def _episode_windows(s, snaps: list[dict], tracked: list[list], actions: list, crashes: list[bool],
+                     horizon: int, width: int) -> tuple[list, ...]:
+    """One ego's windows of an episode: rows, actions, crash, valid, prev, step (each a list, one per step).
+    ``snaps[t]`` is every vehicle's row at step t by ``id``, ``tracked[t]`` the ego's vehicles then."""
+    rows_, act_, crash_, valid_, prev_, step_ = [], [], [], [], [], []
+    steps = len(actions)
+    for t in range(steps):
+        win = np.zeros((horizon + 1, s.nodes, width))
+        for k in range(min(horizon, steps - t) + 1):
+            snap = snaps[t + k]
+            for i, v in enumerate(tracked[t]):
+                if id(v) in snap:
+                    win[k, i] = snap[id(v)]
+        n_valid = min(horizon, steps - t)
+        a = np.stack([s.idle_action()] * horizon)
+        a[:n_valid] = actions[t:t + n_valid]
+        c = np.zeros(horizon)
+        c[:n_valid] = crashes[t:t + n_valid]
+        rows_.append(win)
+        act_.append(a)
+        crash_.append(c)
+        valid_.append(np.arange(horizon) < n_valid)
+        prev = np.zeros((s.nodes, width))
+        if t > 0:  # the vehicles that the observation of t - 1 showed too, as they were then
+            seen = {id(v) for v in tracked[t - 1]}
+            for i, v in enumerate(tracked[t]):
+                if id(v) in seen:
+                    prev[i] = snaps[t - 1][id(v)]
+        prev_.append(prev)
+        step_.append(t)
+    return rows_, act_, crash_, valid_, prev_, step_
+
+
+def concatenate(parts: list[Windows]) -> Windows:
+    """The windows of several recordings of one scene, in order; the meta is the first's, with every
+    part's ``transitions`` summed and ``parts`` the list of the parts' metas."""
+    scenes = {w.meta["scene"] for w in parts}
+    widths = {w.rows.shape[-1] for w in parts}
+    if len(scenes) != 1 or len(widths) != 1:
+        raise ValueError(f"recordings of one scene and row width only, not {sorted(scenes)} with widths {sorted(widths)}")
+    meta = {**parts[0].meta, "transitions": sum(w.meta["transitions"] for w in parts),
+            "parts": [w.meta for w in parts]}
+    return Windows(*(np.concatenate([getattr(w, f) for w in parts]) for f in ("rows", "actions", "crash", "valid")),
+                   meta, np.concatenate([w.prev for w in parts]), np.concatenate([w.step for w in parts]))
 
 
 def save(windows: Windows, path: str | os.PathLike) -> None:

@@ -105,6 +105,9 @@ class Settings:
                                "rollouts follow the other car's announced plan, driving.multi.SharingDriver)")
     pair_joint: bool = option(False, "the two-car episodes also with one plan for both cars (gnn-mpc-joint: one CEM "
                               "over both cars' meta-actions for the pair's reward, driving.multi.JointDriver)")
+    pair_transitions: int = option(0, f"training windows recorded in {multi.ENV_ID} (each controlled car's rows around "
+                                   "itself; its second car comes from the west, an approach intersection-v0 never "
+                                   "drives) and added to the GNN's training data (intersection only)", nonnegative_int)
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
     intent: bool = option(DEFAULT_INTENT, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
@@ -180,6 +183,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         if on and not (cfg.pair_episodes and "gnn-mpc" in cfg.method_list()):
             raise ValueError(f"{flag} adds a row to the two-car episodes of gnn-mpc: pass --pair-episodes N "
                              "and gnn-mpc among --methods")
+    if cfg.pair_transitions and s.name != multi.SCENE:
+        raise ValueError(f"--pair-transitions records {multi.ENV_ID}: it is for --scene {multi.SCENE}, not {s.name}")
     if cfg.pair_joint and cfg.arrival_reward:
         raise ValueError("--pair-joint plans without an arrival reward: pass --arrival-reward 0 or drop --pair-joint")
     if cfg.unroll > data.HORIZON:
@@ -224,13 +229,21 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
                                           "format": data.FORMAT, **on},
         lambda: data.record(s.name, cfg.test_transitions, seed=TEST_SEED, intent=cfg.intent), data.load, data.save,
         note("record_test"))
+    if cfg.pair_transitions:  # the two-car scene's windows beside intersection-v0's: the west approach's egos
+        pair_w = _stage(
+            src / f"{s.name}{tag}-pair-train.npz", {"transitions": cfg.pair_transitions, "seed": cfg.seed,
+                                                    "format": data.FORMAT, "pair": True, **on},
+            lambda: data.record(s.name, cfg.pair_transitions, seed=cfg.seed, intent=cfg.intent, pair=True),
+            data.load, data.save, note("record_pair_train"))
+        train_w = data.concatenate([train_w, pair_w])
     log(f"{s.name}: {len(train_w)} train / {len(test_w)} test windows")
     tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent, hidden=cfg.hidden,
                              unroll=cfg.unroll, max_seconds=cfg.train_seconds)
     train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
     model = _stage(
         out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
-                                    "seed": cfg.seed},
+                                    "seed": cfg.seed, **({"pair_transitions": cfg.pair_transitions}
+                                                         if cfg.pair_transitions else {})},
         lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
         lambda net, p: save_model(net, p), note("train"))
     metrics = train.evaluate(model, test_w)
@@ -343,6 +356,8 @@ def _markdown(result: dict, gif: bool) -> str:
              f"{cfg['transitions']} training transitions ("
              + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
                 if continuous else "sticky random actions")
+             + (f"; and {cfg['pair_transitions']} windows of the two controlled cars of intersection-multi-agent-v0, "
+                "each around itself" if cfg.get("pair_transitions") else "")
              + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "
              f"{cfg['unroll']}); {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all"
