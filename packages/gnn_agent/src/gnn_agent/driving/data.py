@@ -23,6 +23,11 @@ so rows are (..., 9) instead of (..., 7). The env's traffic is the same with or 
 observation draws no random numbers), so a seed gives the same episodes either way. A file
 without the ``intent`` key has none (all recordings before it).
 
+A pair recording (``record("intersection", ..., pair=True)``, ``meta["pair"]``) is of
+intersection-multi-agent-v0: each of its two controlled cars drives by a data policy of its own and
+has a window per step, its rows around itself (an episode's windows of the first car, then the
+second's). :func:`concatenate` joins recordings of one scene for training (docs/driving.md section 3.2).
+
 Files: one compressed ``.npz`` (``allow_pickle=False``) with those arrays and a
 JSON ``meta`` string (``meta["format"]`` = :data:`FORMAT`), written atomically, as
 billiards-env's datasets. Files of format 1 (no ``prev``) are refused with the
