@@ -148,8 +148,10 @@ def test_windows_follow_the_same_vehicles(tiny, tmp_path):
 def test_a_pair_recording_has_each_cars_windows_around_itself():
     # intersection-multi-agent-v0: every step gives a window for each controlled car, whose ego row is that
     # car (the south car drives north, -y; the west car east, +x), the other car among its vehicles
-    w = data.record("intersection", 60, seed=0, pair=True)
-    assert w.meta["pair"] and w.meta["env_id"] == "intersection-multi-agent-v0" and len(w) >= 60
+    from gnn_agent.driving import multi
+
+    w = data.record("intersection", 300, seed=0, pair=True)
+    assert w.meta["pair"] and w.meta["env_id"] == "intersection-multi-agent-v0" and len(w) == 300
     first = w.rows[w.step == 0, 0, 0]  # each car's ego row at the start of each episode
     assert len(first) == 2 * w.meta["episodes"]
     south, west = first[0::2], first[1::2]
@@ -163,6 +165,19 @@ def test_a_pair_recording_has_each_cars_windows_around_itself():
     for i, j in ((car0[0], car0[1]), (car0[1], car0[0])):
         rows = w.rows[i, 0]
         assert np.abs(rows[1:, 1:3] - w.rows[j, 0, 0, 1:3]).sum(-1).min() < 1e-3
+    # each car's crash flags are its own: replay an episode where one car crashed and the other did not
+    starts = [*np.where(w.step == 0)[0], len(w)]
+    episodes = [(starts[k], starts[k + 1], starts[k + 2]) for k in range(0, len(starts) - 2, 2)]
+    flags = [(w.crash[a:b, 0].any(), w.crash[b:c, 0].any()) for a, b, c in episodes]
+    one = [e for e, f in enumerate(flags) if f[0] != f[1]]
+    assert one, flags
+    a, b, c = episodes[one[0]]
+    env = multi.make_env()
+    env.reset(seed=one[0])
+    for t in range(b - a):
+        env.step((int(w.actions[a + t, 0]), int(w.actions[b + t, 0])))
+    assert [bool(car.crashed) for car in env.unwrapped.controlled_vehicles] == list(flags[one[0]])
+    env.close()
     single = data.record("intersection", 20, seed=0)
     assert "pair" not in single.meta and single.meta["env_id"] == "intersection-v0"
     both = data.concatenate([single, w])
@@ -171,7 +186,7 @@ def test_a_pair_recording_has_each_cars_windows_around_itself():
     assert np.array_equal(both.step, np.concatenate([single.step, w.step])) and both.meta["parts"][1]["pair"]
     with pytest.raises(ValueError, match="one scene"):
         data.concatenate([single, data.record("highway", 10)])
-    with pytest.raises(ValueError, match="intersection"):
+    with pytest.raises(ValueError, match="a pair recording is of intersection-multi-agent-v0"):
         data.record("highway", 10, pair=True)
 
 

@@ -308,7 +308,8 @@ class VehicleGNN(nn.Module):
         first, last = self.edge_mlp[0], self.edge_mlp[-1]
         hidden = torch.relu_(first(torch.relu_(pre)))  # (B, n, n, H), edge j -> i (in place: no copies kept)
         weight = edge_mask.to(hidden.dtype)  # the masked sum over senders as one batched matrix product
-        summed = torch.bmm(weight.reshape(b * n, 1, n), hidden.reshape(b * n, n, -1)).reshape(b, n, -1)
+        h = hidden.shape[-1]
+        summed = torch.bmm(weight.reshape(b * n, 1, n), hidden.reshape(b * n, n, h)).reshape(b, n, h)
         agg = nn.functional.linear(summed, last.weight) + weight.sum(2, keepdim=True) * last.bias
         out = self.node_mlp(torch.cat([x, agg], dim=-1)) * self.node_std(n)
         prior = constant_velocity(frame, self.config.dt)
