@@ -183,10 +183,10 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
                 tracked[e].append(vehicles)
                 a = acts[e](len(actions[e]), last[e], rows) if policy is None else policy(rows, rng)
                 now.append(np.asarray(a, dtype=np.float64) if s.continuous else int(a))
-            _, _, terminated, truncated, info = env.step(tuple(now) if pair else now[0])
+            _, _, terminated, truncated, _ = env.step(tuple(now) if pair else now[0])
             for e, ego in enumerate(egos):  # the episode ends at a crash, so a car crashed is one that did now
-                actions[e].append(now[e])
-                crashes[e].append(bool(ego.crashed) if pair else bool(info["crashed"]))
+                actions[e].append(now[e])  # (one ego: its crashed is the info's "crashed", highway-env's _info)
+                crashes[e].append(bool(ego.crashed))
             last, finished = now, terminated or truncated
             done_steps += len(egos)
             if progress:
