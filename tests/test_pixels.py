@@ -724,7 +724,7 @@ def test_windowed_softmax_picks_one_of_two_identical_peaks():
         assert pos[0, 1, 0].item() == pytest.approx(expect_x, abs=1e-3)
 
 
-def test_exported_pixel_model_predicts_as_its_run(tmp_path):
+def test_exported_pixel_model_predicts_as_its_run(tmp_path, capsys):
     from gnn_agent.cli import main
     from gnn_agent.evaluation import make_policy
     from gnn_agent.models.pixel import load_pixel_model
@@ -759,6 +759,14 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path):
                          TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1),
                          resume=True, progress=False, gifs=0, log=logs.append)
     assert any("skipping stage 1" in m for m in logs) and result["perception"] == {}
+    # the CLI's summary of such a run says the image model was reused, not a position error of nan
+    capsys.readouterr()
+    assert main(["train", "--model", "pixel", "--data", str(data), "--out", str(tmp_path / "again"), "--resume",
+                 "--perception-steps", "4", "--channels", "4", "--epochs", "1", "--steps-per-epoch", "3",
+                 "--batch-size", "8", "--hidden", "8", "--eval-windows", "8", "--threads", "1", "--gifs", "0",
+                 "-q"]) == 0
+    out = capsys.readouterr().out
+    assert "reused as it is" in out and "nan" not in out.split("run:")[0]
     np.testing.assert_array_equal(load_pixel_model(tmp_path / "again").infer(frames.images[:1], frames.actions[:1])[0],
                                   states)
 

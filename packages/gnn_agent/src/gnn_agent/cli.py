@@ -31,8 +31,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         result = train_pixel(args.data, args.out, from_args(PixelConfig, args), from_args(TrainConfig, args),
                              resume=args.resume, progress=not args.quiet, gifs=args.gifs)
         p = result["perception"]
-        print(f"image model: position error {float(p.get('pos_err', 'nan')):.4f} box units, swap rate "
-              f"{float(p.get('swap_rate', 'nan')):.3f} (test sequences {p.get('sequences', '?')})")
+        if p:
+            print(f"image model: position error {float(p.get('pos_err', 'nan')):.4f} box units, swap rate "
+                  f"{float(p.get('swap_rate', 'nan')):.3f} (test sequences {p.get('sequences', '?')})")
+        else:  # perception/ held a finished image model without evaluation rows (an exported one)
+            print(f"image model: {Path(args.out) / 'perception'} reused as it is (it has no evaluation rows; "
+                  "benchmarks/pixel_model.py scores it)")
     else:
         result = train(args.data, args.out, from_args(TrainConfig, args), resume=args.resume,
                        tensorboard=args.tensorboard, progress=not args.quiet, gifs=args.gifs)
