@@ -53,11 +53,12 @@ def main() -> None:
     true = ds.states[:k]
     m = perception_metrics(inferred, true)
     cnn = perception_metrics(estimate_states(track(encode_frames(model.encoder, ds.images[:k], refine=0)),
-                                             ds.actions[:k], ds.config), true)
+                                             ds.actions[:k], ds.config, ball_contacts=model.ball_contacts), true)
     fd = perception_metrics(finite_difference_states(inferred[..., :2]), true)
     colors = ds.metadata.get("ball_colors", "distinct")
     print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s "
-          f"({model.encoder.config.refine_steps} refinement steps)")
+          f"({model.encoder.config.refine_steps} refinement steps; the other balls' contacts "
+          f"{'resolved' if model.ball_contacts else 'not resolved'})")
     print("| figure | value | without refinement (the CNN's positions) | target |\n|---|---|---|---|")
     print(f"| aligned position error (box units) | {m['pos_err']:.4f} (RMSE {m['pos_rmse']:.4f}) | "
           f"{cnn['pos_err']:.4f} (RMSE {cnn['pos_rmse']:.4f}) | <= 0.05 |")
@@ -66,8 +67,8 @@ def main() -> None:
     print(f"| ... the plain finite difference of the positions instead | {fd['vel_err']:.4f} | | |")
     pos_true = true[..., :2]
     floor = np.linalg.norm(np.diff(pos_true, axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
-    best = np.linalg.norm(estimate_states(pos_true, ds.actions[:k], ds.config)[:, 1:, :, 2:] - true[:, 1:, :, 2:],
-                          axis=-1).mean()
+    best = np.linalg.norm(estimate_states(pos_true, ds.actions[:k], ds.config, ball_contacts=model.ball_contacts)
+                          [:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
     print(f"| from the true positions: finite difference / the estimator, vs true velocity | "
           f"{floor:.4f} / {best:.4f} | | |")
 

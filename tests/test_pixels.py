@@ -296,6 +296,57 @@ def test_velocity_step_reads_the_ego_contact_rule(preset):
     assert np.linalg.norm(world.get_state()[0, :2] - np.array(cases["contact"])[0, :2]) > 0.05
 
 
+@pytest.mark.parametrize("case", ["two balls", "off the ego"])
+def test_velocity_step_resolves_the_other_balls_contacts_inside_a_step(case):
+    """A contact inside the step blends the velocities before and after it in the frames' difference;
+    from the env's own positions and the previous velocities the estimator gives the env's velocity
+    after the contact (docs/pixels.md, "Velocities"), and without ``ball_contacts`` the blend."""
+    from billiards_env import World, get_config
+
+    cfg = get_config("avoid-continuous")
+    start = {  # ego, ball 1, ball 2: the two balls meet obliquely at about s = 0.6 of the step
+        "two balls": [[2.0, 2.0, 0.0, 0.0], [4.0, 5.0, 0.5, 0.0], [6.4, 5.6, -0.3, 0.0]],
+        # ball 1 runs into the ego (moving right at 0.3) at about s = 0.45; ball 2 far off
+        "off the ego": [[4.0, 5.0, 0.3, 0.0], [6.3, 5.2, -0.4, 0.0], [5.0, 8.5, 0.1, 0.0]],
+    }[case]
+    world = World(cfg)
+    world.set_state(np.array(start))
+    touched = world.step(np.zeros(2))
+    end = world.get_state()
+    assert (touched > 0) == (case == "off the ego")
+    prev, pos, prev_vel = np.array(start)[None, :, :2], end[None, :, :2], np.array(start)[None, :, 2:]
+    hit = [1, 2] if case == "two balls" else [1]
+    assert np.linalg.norm(end[hit, 2:] - np.array(start)[hit, 2:], axis=-1).min() > 0.3  # a real contact
+    vel = velocity_step(prev, pos, prev_vel, np.zeros((1, 2)), cfg, ball_contacts=True)
+    blend = velocity_step(prev, pos, prev_vel, np.zeros((1, 2)), cfg)  # off by default
+    np.testing.assert_allclose(vel[0, hit], end[hit, 2:], atol=0.01)
+    np.testing.assert_allclose(blend[0, hit], (pos - prev)[0, hit], atol=1e-12)
+    assert np.linalg.norm(blend[0, hit] - end[hit, 2:], axis=-1).min() > 0.1
+    np.testing.assert_array_equal(vel[0, 0], blend[0, 0])  # the ego keeps its own rule
+    # a row without a previous velocity has no expectation to fly: left as it was
+    fresh = velocity_step(prev, pos, np.full_like(prev_vel, np.nan), np.zeros((1, 2)), cfg, ball_contacts=True)
+    np.testing.assert_array_equal(fresh, velocity_step(prev, pos, np.full_like(prev_vel, np.nan), np.zeros((1, 2)),
+                                                       cfg))
+
+
+def test_resolved_contacts_cut_the_velocity_error_at_contacts_and_leave_the_rest():
+    """On env data from its own positions: the other balls' velocity error at the steps where their
+    true velocity changes (contacts, walls included) falls with ``ball_contacts``, and barely moves elsewhere."""
+    ds = datasets.generate("avoid-continuous", "random", 8, 100, seed=5, split="test")
+    true = ds.states
+    change = np.zeros(true.shape[:3], bool)
+    change[:, 1:] = np.linalg.norm(np.diff(true[..., 2:], axis=1), axis=-1) > 0.05
+    change, rest = change[:, 2:, 1:], ~change[:, 2:, 1:]
+    errs = {}
+    for on in (True, False):
+        est = estimate_states(true[..., :2], ds.actions, ds.config, ball_contacts=on)
+        errs[on] = np.linalg.norm(est[:, 2:, 1:, 2:] - true[:, 2:, 1:, 2:], axis=-1)
+    assert change.sum() > 50
+    assert errs[True][change].mean() < 0.6 * errs[False][change].mean(), (errs[True][change].mean(),
+                                                                          errs[False][change].mean())
+    assert errs[True][rest].mean() < 1.1 * errs[False][rest].mean() + 1e-3
+
+
 def test_the_gnn_trains_on_the_ego_stops_the_rewards_report(tmp_path):
     """inferred_windows reads the ego's contacts from the rewards (the env stops the ego at a
     contact): with every step rewarded -1 every ego velocity of the windows is 0, and none is with none."""
@@ -334,12 +385,13 @@ def _tiny_data(tmp_path):
     return tmp_path
 
 
-def _train_tiny(data, out, gifs=0, device="cpu", joint_rounds=0, resume=False, log=lambda s: None):
+def _train_tiny(data, out, gifs=0, device="cpu", joint_rounds=0, resume=False, log=lambda s: None,
+                ball_contacts=False):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
     cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4,
-                      joint_rounds=joint_rounds)
+                      joint_rounds=joint_rounds, ball_contacts=ball_contacts)
     dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1, device=device)
     return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, resume=resume, log=log)
 
@@ -597,6 +649,7 @@ class _StubModel:
     """encode() returns the positions hidden in a frame's first pixels (for the test)."""
 
     any_n = False
+    ball_contacts = False
 
     def __init__(self):
         from billiards_env import get_config
@@ -682,8 +735,12 @@ def test_frame_tracker_gives_the_states_infer_gives_and_restarts_per_env():
     from gnn_agent.models.pixel import FrameTracker, load_pixel_model
 
     model = load_pixel_model("avoid-discrete")
-    ds = datasets.generate(get_config("avoid-discrete"), "random", 3, 10, seed=7, split="test")
+    ds = datasets.generate(get_config("avoid-discrete"), "random", 3, 10, seed=2, split="test")
+    model.ball_contacts = False  # as the shipped discrete models were trained
+    blended = model.infer(ds.images, ds.actions)
+    model.ball_contacts = True
     ref = model.infer(ds.images, ds.actions)
+    assert np.abs(ref[1, 4] - blended[1, 4]).max() > 0.1  # a contact between balls that env 1 plays
     tracker = FrameTracker(model)
     for t in range(10):  # envs 0 and 1 play sequences 0 and 1; env 1 switches to sequence 2 at t = 5
         seq = [0, 1] if t < 5 else [0, 2]
@@ -785,6 +842,67 @@ def test_a_pixel_model_of_an_old_format_is_refused(tmp_path, version):
     (old / "pixel.json").write_text(json.dumps({**meta, "format_version": version}))
     with pytest.raises(CheckpointError, match="Train the GNN stage again"):
         load_pixel_model(old)
+
+
+def test_a_pixel_model_infers_with_the_velocities_its_gnn_was_trained_on(tmp_path):
+    """Format 3 (before the other balls' contacts were resolved) is read with them off, format 4 as its
+    index says (a missing flag refused), and infer() and the tracker follow the model's flag."""
+    import json
+    import shutil
+
+    from billiards_env import get_config
+    from gnn_agent.models.pixel import load_pixel_model, pretrained_pixel_path
+    from gnn_agent.training.checkpoint import CheckpointError
+
+    old = tmp_path / "old"
+    shutil.copytree(pretrained_pixel_path("avoid-discrete").parent, old)
+    meta = json.loads((old / "pixel.json").read_text())
+    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 3}))
+    assert load_pixel_model(old).ball_contacts is False
+    for flag in (True, False):
+        (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 4, "ball_contacts": flag}))
+        assert load_pixel_model(old).ball_contacts is flag
+    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 4}))
+    with pytest.raises(CheckpointError, match="ball_contacts"):
+        load_pixel_model(old)
+    (old / "pixel.json").write_text(json.dumps({**meta, "format_version": 4, "ball_contacts": True}))
+    model = load_pixel_model(old)
+    ds = datasets.generate(get_config("avoid-discrete"), "random", 6, 60, seed=3, split="test")
+    on = model.infer(ds.images, ds.actions)
+    model.ball_contacts = False
+    off = model.infer(ds.images, ds.actions)
+    assert np.abs(on[..., :2] - off[..., :2]).max() == 0 and np.abs(on[..., 2:] - off[..., 2:]).max() > 0.05
+
+
+def test_a_pixel_run_records_its_velocity_rule_and_a_resume_keeps_to_it(tmp_path):
+    import json
+
+    from gnn_agent.models.pixel import load_pixel_model
+
+    data = _tiny_data(tmp_path / "data")
+    _train_tiny(data, tmp_path / "run", ball_contacts=True)
+    assert json.loads((tmp_path / "run" / "pixel.json").read_text())["ball_contacts"] is True
+    assert load_pixel_model(tmp_path / "run").ball_contacts is True
+    with pytest.raises(ValueError, match="pass --ball-contacts"):
+        _train_tiny(data, tmp_path / "run", resume=True)
+    _train_tiny(data, tmp_path / "run", resume=True, ball_contacts=True)
+
+
+def test_a_resumed_run_refuses_gnn_stages_trained_on_other_velocities(tmp_path):
+    import json
+
+    from gnn_agent.training.pixel_trainer import PixelConfig, _check_resumed_index
+
+    (tmp_path / "dynamics").mkdir()
+    (tmp_path / "pixel.json").write_text(json.dumps({"format_version": 3}))
+    with pytest.raises(ValueError, match="leave out --ball-contacts"):
+        _check_resumed_index(tmp_path, PixelConfig(ball_contacts=True), resume=True)
+    _check_resumed_index(tmp_path, PixelConfig(), resume=True)
+    _check_resumed_index(tmp_path, PixelConfig(ball_contacts=True), resume=False)  # a fresh run starts over
+    (tmp_path / "pixel.json").write_text(json.dumps({"format_version": 4, "ball_contacts": True}))
+    _check_resumed_index(tmp_path, PixelConfig(ball_contacts=True), resume=True)
+    with pytest.raises(ValueError, match="pass --ball-contacts"):
+        _check_resumed_index(tmp_path, PixelConfig(), resume=True)
 
 
 @pytest.mark.parametrize("preset,colors", [("avoid-continuous", "distinct"), ("avoid-discrete", "distinct"),

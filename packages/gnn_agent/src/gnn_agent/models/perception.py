@@ -15,7 +15,8 @@ error through that renderer (:func:`refine_positions`).
 Identities over time come from tracking, as in STOVE: a frame's non-ego slots
 are reordered by the assignment that best matches the previous frames'
 constant-velocity prediction (:func:`track`); velocities come from the
-tracked positions and the actions, wall bounces unfolded and the ego's contacts read by the env's rule (:func:`velocity_step`). :func:`best_permutation` is the exact
+tracked positions and the actions, wall bounces unfolded, the ego's contacts read by the env's rule and the
+other balls' contacts inside a step resolved (:func:`velocity_step`). :func:`best_permutation` is the exact
 assignment (all permutations, n <= 7), so nothing needs scipy.
 """
 
@@ -49,6 +50,15 @@ REFINE_LR = 0.02
 EGO_SHORTFALL = 0.05
 EGO_CONTACT_MARGIN = 0.03
 EGO_AGREE = 0.03
+#: the other balls' contacts inside a step in :func:`velocity_step` (docs/pixels.md, "Velocities"): the
+#: spread (box units per step) of the velocity after a contact that the contact's physics predicts from the
+#: velocities before it, and of one refined position (the image model's error), which together weigh that
+#: prediction against the velocity the observed displacement implies
+CONTACT_VELOCITY_SD = 0.03
+POSITION_SD = 0.0064
+#: whether the velocities resolve the other balls' contacts inside a step, unless asked otherwise (the shipped
+#: continuous model is trained with it, the discrete ones and models of index format 3 without: docs/pixels.md)
+BALL_CONTACTS = False
 
 
 @dataclass
@@ -246,7 +256,8 @@ def track(positions: np.ndarray) -> np.ndarray:
 
 
 def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None, action: np.ndarray | None,
-                  config: BilliardsConfig, contact: np.ndarray | None = None) -> np.ndarray:
+                  config: BilliardsConfig, contact: np.ndarray | None = None, *,
+                  ball_contacts: bool = BALL_CONTACTS) -> np.ndarray:
     """The velocities (B, K, 2) at the frame with positions ``pos`` (B, K, 2), the frame before at
     ``prev``: per ball and axis, whichever of the finite difference ``pos - prev`` and the two
     wall-bounce unfoldings (the velocity after bouncing off the low or the high wall within the
@@ -265,7 +276,12 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     touching a ball; otherwise, where it ends within ``EGO_AGREE`` of where its command flies it,
     its velocity is the commanded one after the walls' bounces (exact, not a difference of two
     noisy positions). ``contact`` (B,) bool, where known (the rewards of a recording: -1 for a step
-    with an ego contact), says which egos touched a ball in the step, in place of that reading."""
+    with an ego contact), says which egos touched a ball in the step, in place of that reading.
+
+    With ``ball_contacts``, a ball other than the ego that touches another ball or the ego within
+    the step is given the velocity after that contact instead of the difference, which blends the
+    velocities before and after it (:func:`_ball_contacts`); rows without a previous velocity
+    are left as they are."""
     diff = pos - prev
     fresh = np.ones(len(pos), bool) if prev_vel is None else np.isnan(prev_vel).any(axis=(1, 2))
     expect = np.array(diff if prev_vel is None else np.where(fresh[:, None, None], diff, prev_vel), dtype=np.float64)
@@ -297,11 +313,66 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
             stopped = np.asarray(contact, bool)
         agree = (np.linalg.norm(pos[:, 0] - flown_pos[:, 0], axis=-1) < EGO_AGREE) & ~keep
         vel[:, 0] = np.where(stopped[:, None], 0.0, np.where(agree[:, None], flown[:, 0], vel[:, 0]))
+    if ball_contacts and not fresh.all():
+        vel = np.where(fresh[:, None, None], vel, _ball_contacts(prev, pos, vel, expect, config))
     return vel
 
 
+def _ball_contacts(prev: np.ndarray, pos: np.ndarray, vel: np.ndarray, expect: np.ndarray,
+                   config: BilliardsConfig) -> np.ndarray:
+    """``vel`` (B, K, 2) with each ball but the ego that touched another ball or the ego within
+    the step given its velocity after the contact. Every pair is flown in straight lines from
+    ``prev`` with the expected velocities ``expect`` (the ego's: its command); a ball's first
+    contact, if any, gives the velocity after it by the env's rules (billiards_env.physics: between
+    two balls an elastic exchange of the normal components, equal masses; a ball off the ego its
+    normal component negated, always under the "stove" contact rule, while it approaches the ego
+    under "elastic"). That is taken only where flying to the contact and on from it with that
+    velocity lands nearer the observed position than flying on without a contact, and then as
+    the product of two Gaussians: the contact's prediction (spread ``CONTACT_VELOCITY_SD``) and
+    the velocity the observed displacement implies after the contact time s, ``(pos - prev -
+    v s) / (1 - s)`` (spread ``sqrt(2) POSITION_SD / (1 - s)``)."""
+    k = pos.shape[1]
+    first = np.full(pos.shape[:2], np.inf)  # each ball's earliest contact time within the step
+    after = np.zeros_like(pos)  # its velocity after that contact
+    touch2 = (2 * config.radius) ** 2
+    for i, j in itertools.combinations(range(k), 2):
+        dx, dv = prev[:, j] - prev[:, i], expect[:, j] - expect[:, i]
+        a, b, c = (dv**2).sum(-1), (dx * dv).sum(-1), (dx**2).sum(-1) - touch2
+        disc = b * b - a * c
+        s = (-b - np.sqrt(np.clip(disc, 0.0, None))) / np.maximum(a, 1e-12)
+        hit = (disc > 0) & (b < 0) & (s <= 1.0) & (s >= -0.05)  # a little overlap allowed: estimates are noisy
+        s = np.clip(s, 0.0, 1.0)
+        normal = dx + dv * s[:, None]
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-9)
+        if i == 0:  # ball j off the ego
+            vn = (expect[:, j] * normal).sum(-1, keepdims=True)
+            bounce = np.ones_like(vn, bool) if config.contact_rule == "stove" else vn < 0
+            changes = [(j, np.where(bounce, expect[:, j] - 2 * vn * normal, expect[:, j]))]
+        else:
+            rel = (dv * normal).sum(-1, keepdims=True)
+            changes = [(i, expect[:, i] + rel * normal), (j, expect[:, j] - rel * normal)]
+        for ball, new in changes:
+            take = hit & (s < first[:, ball])
+            first[:, ball] = np.where(take, s, first[:, ball])
+            after[:, ball] = np.where(take[:, None], new, after[:, ball])
+    out = vel.copy()
+    for ball in range(1, k):
+        has = np.isfinite(first[:, ball])
+        s = np.where(has, first[:, ball], 0.0)[:, None]
+        v0, moved = expect[:, ball], pos[:, ball] - prev[:, ball]
+        miss_contact = np.linalg.norm(v0 * s + after[:, ball] * (1 - s) - moved, axis=-1)
+        miss_free = np.linalg.norm(v0 - moved, axis=-1)
+        rest = np.maximum(1 - s, 1e-3)
+        observed = (moved - v0 * s) / rest
+        var_observed = 2 * POSITION_SD**2 / rest**2
+        w = var_observed / (var_observed + CONTACT_VELOCITY_SD**2)
+        take = has & (miss_contact < miss_free)
+        out[:, ball] = np.where(take[:, None], w * after[:, ball] + (1 - w) * observed, vel[:, ball])
+    return out
+
+
 def estimate_states(positions: np.ndarray, actions: np.ndarray, config: BilliardsConfig,
-                    contacts: np.ndarray | None = None) -> np.ndarray:
+                    contacts: np.ndarray | None = None, *, ball_contacts: bool = BALL_CONTACTS) -> np.ndarray:
     """Tracked positions (N, T, K, 2) and the actions (N, T, A) (``actions[:, t]`` led to frame t)
     -> states (N, T, K, 4) with :func:`velocity_step`'s velocities, frame by frame (frame 0: frame 1's).
     ``contacts`` (N, T) bool, where known: the ego touched a ball in the step that led to frame t."""
@@ -309,7 +380,7 @@ def estimate_states(positions: np.ndarray, actions: np.ndarray, config: Billiard
     vel = np.zeros_like(pos)
     for t in range(1, pos.shape[1]):
         vel[:, t] = velocity_step(pos[:, t - 1], pos[:, t], vel[:, t - 1] if t > 1 else None, actions[:, t], config,
-                                  None if contacts is None else contacts[:, t])
+                                  None if contacts is None else contacts[:, t], ball_contacts=ball_contacts)
     if pos.shape[1] > 1:
         vel[:, 0] = vel[:, 1]
     return np.concatenate([pos, vel], axis=-1)
@@ -361,7 +432,8 @@ def encode_frames(encoder: SlotEncoder, frames: np.ndarray, batch: int = 512, re
 
 
 def infer_states(encoder: SlotEncoder, frames: np.ndarray, actions: np.ndarray,
-                 contacts: np.ndarray | None = None) -> np.ndarray:
+                 contacts: np.ndarray | None = None, *, ball_contacts: bool = BALL_CONTACTS) -> np.ndarray:
     """Sequences of frames (N, T, H, W, 3) and their actions (N, T, A) (and the ego's contacts
     (N, T), where known) -> tracked latent states (N, T, K, 4) in box units (:func:`estimate_states`)."""
-    return estimate_states(track(encode_frames(encoder, frames)), actions, encoder.config.env_config, contacts)
+    return estimate_states(track(encode_frames(encoder, frames)), actions, encoder.config.env_config, contacts,
+                           ball_contacts=ball_contacts)

@@ -19,6 +19,7 @@ import torch
 from ..storage import write_json
 from .gnn import GNNWorldModel
 from .perception import (
+    BALL_CONTACTS,
     SlotEncoder,
     best_permutation,
     encode_frames,
@@ -40,6 +41,9 @@ class PixelWorldModel:
         self.any_n = False
         #: the colour scheme of the frames it was trained on (``load_pixel_model`` sets it)
         self.ball_colors = "distinct"
+        #: whether its velocities resolve the other balls' contacts inside a step (as its GNN was trained;
+        #: ``load_pixel_model`` sets it from the index)
+        self.ball_contacts = BALL_CONTACTS
 
     @property
     def action_dim(self) -> int:
@@ -54,7 +58,7 @@ class PixelWorldModel:
     def infer(self, frames: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Frame histories (B, T, H, W, 3) uint8 and their actions (B, T, A) (``actions[:, t]`` led
         to frame t) -> latent states (B, T, n, 4), tracked (:func:`~.perception.estimate_states`)."""
-        return infer_states(self.encoder, frames, actions)
+        return infer_states(self.encoder, frames, actions, ball_contacts=self.ball_contacts)
 
     def encode(self, frames: np.ndarray) -> np.ndarray:
         """Single frames (..., H, W, 3) -> untracked slot positions (..., n, 2)."""
@@ -107,7 +111,8 @@ class FrameTracker:
                 perm = best_permutation(cost) + 1
                 ordered = np.concatenate([pos[:, :1], np.take_along_axis(pos, perm[..., None], axis=1)], axis=1)
                 pos = np.where(starts[:, None, None], pos, ordered)
-            vel = velocity_step(prev, pos, self.velocity, actions, self.model.config)
+            vel = velocity_step(prev, pos, self.velocity, actions, self.model.config,
+                                ball_contacts=self.model.ball_contacts)
             vel[starts] = 0.0
         older = self.history[-1].copy() if self.history else pos.copy()
         older[starts] = pos[starts]  # a first frame predicts itself next (as track does at t = 1)
@@ -118,9 +123,11 @@ class FrameTracker:
 
 
 PIXEL_FORMAT = "gnn-agent-pixel-model"
-#: 3: the GNN is trained on refined positions and estimated velocities with the ego's contact rule
-#: (2: without it; 1: the CNN's positions and finite differences), which is what the current inference gives
-PIXEL_VERSION = 3
+#: the index format: 4 says whether the velocities resolve the other balls' contacts (``ball_contacts``); 3, read
+#: as without them, is refined positions and velocities with the ego's contact rule (2: without that rule; 1: the
+#: CNN's positions and finite differences; neither is what the current inference gives)
+PIXEL_VERSION = 4
+READABLE_PIXEL_VERSIONS = (3, 4)
 #: the pixel models shipped in the wheel (``gnn_agent/pretrained/pixel/NAME/pixel.json``): one per avoidance
 #: preset, and ``PRESET-same`` for hard mode (``ball_colors="same"``)
 PRETRAINED_PIXEL = ("avoid-continuous", "avoid-discrete", "avoid-discrete-same")
@@ -151,14 +158,23 @@ def _index(path: Path) -> tuple[Path, dict]:
         raise CheckpointError(f"{index}: no pixel model here ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != PIXEL_FORMAT:
         raise CheckpointError(f"{index}: not a pixel model index")
-    if meta.get("format_version") != PIXEL_VERSION:
+    if meta.get("format_version") not in READABLE_PIXEL_VERSIONS:
         raise CheckpointError(
-            f"{index}: pixel model format {meta.get('format_version')!r}, this version reads {PIXEL_VERSION}: its GNN "
+            f"{index}: pixel model format {meta.get('format_version')!r}, this version reads "
+            f"{list(READABLE_PIXEL_VERSIONS)}: its GNN "
             "was trained on states the current inference (refined positions, velocities estimated with the ego's "
             "contact rule) no longer gives. "
             "Train the GNN stage again: remove the run's dynamics/ and rerun `gnn-agent train --model pixel` with "
             "--resume (the image model is reused)")
+    if meta["format_version"] >= 4 and not isinstance(meta.get("ball_contacts"), bool):
+        raise CheckpointError(f"{index}: ball_contacts must be true or false in a format-4 index")
     return index, meta
+
+
+def index_ball_contacts(meta: dict) -> bool:
+    """Whether a pixel model's index says its velocities resolve the other balls' contacts (absent, as in
+    format 3: no)."""
+    return bool(meta.get("ball_contacts", False))
 
 
 def export_pixel_model(run: str | os.PathLike, into: str | os.PathLike, name: str) -> Path:
@@ -195,4 +211,5 @@ def load_pixel_model(path: str | os.PathLike, device: str = "cpu") -> PixelWorld
     encoder, _ = load_perception(root / meta["perception"])
     model = PixelWorldModel(encoder, load_model(root / meta["dynamics"], device))
     model.ball_colors = meta.get("ball_colors", "distinct")
+    model.ball_contacts = index_ball_contacts(meta)
     return model

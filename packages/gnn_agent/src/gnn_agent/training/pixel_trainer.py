@@ -45,7 +45,14 @@ from safetensors.torch import save as save_bytes
 from billiards_env import BilliardsConfig, datasets
 
 from ..models.gnn import InteractionNetwork, contact_bce
-from ..models.perception import REFINE_STEPS, PerceptionConfig, SlotEncoder, infer_states, reconstruction_loss
+from ..models.perception import (
+    BALL_CONTACTS,
+    REFINE_STEPS,
+    PerceptionConfig,
+    SlotEncoder,
+    infer_states,
+    reconstruction_loss,
+)
 from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION
 from ..options import nonnegative_float, nonnegative_int, open_unit_float, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
@@ -85,6 +92,10 @@ class PixelConfig:
                                         "prediction in the joint objective, as a fusion gain g (the estimate's "
                                         "variance is the dynamics' times (1 - g) / g)", open_unit_float)
     joint_velocity_gain: float = option(0.5, "the same for the velocities", open_unit_float)
+    ball_contacts: bool = option(BALL_CONTACTS, "estimate the other balls' velocities after a contact inside a "
+                                 "step (with another ball or the ego) from the contact's physics, instead of the "
+                                 "frames' difference, which blends the velocities before and after it (the shipped "
+                                 "continuous model's recipe; docs/pixels.md, \"Velocities\")")
 
 
 @dataclass
@@ -115,13 +126,13 @@ def load_eval_states(path: str | os.PathLike) -> np.ndarray:
     return datasets.load(path, images=False).states
 
 
-def inferred_windows(encoder: SlotEncoder, data: FrameData) -> Windows:
+def inferred_windows(encoder: SlotEncoder, data: FrameData, ball_contacts: bool = BALL_CONTACTS) -> Windows:
     """Windows of the states the image model infers from ``data``'s frames. Frame 0 has no
     velocity of its own (it is frame 1's), so the windows start at frame 1: seq[j] is frame j+1 and
     the action leading from it to frame j+2 is actions[:, j+2]. The rewards say which steps had an
     ego contact, which stopped the ego (the env's rule), so the GNN learns from the ego's true
     stops rather than from those read off the frames, as acting must (docs/pixels.md, "Velocities")."""
-    states = infer_states(encoder, data.images, data.actions, data.contacts() > 0)
+    states = infer_states(encoder, data.images, data.actions, data.contacts() > 0, ball_contacts=ball_contacts)
     return Windows.from_arrays(states[:, 1:], data.actions[:, 2:], data.contacts()[:, 2:], data.config)
 
 
@@ -254,14 +265,15 @@ def load_perception(path: str | os.PathLike) -> tuple[SlotEncoder, dict[str, Any
 
 @torch.no_grad()
 def evaluate_perception(encoder: SlotEncoder, test: FrameData, test_states: np.ndarray | None,
-                        sequences: int) -> dict[str, float]:
+                        sequences: int, ball_contacts: bool = BALL_CONTACTS) -> dict[str, float]:
     """Test reconstruction loss, and (with the true states) the perception metrics."""
     k = min(sequences, test.images.shape[0])
     frames = test.images[:k, :: max(1, test.images.shape[1] // 10)].reshape(-1, *test.images.shape[2:])
     _, recon = encoder(torch.as_tensor(frames))
     out = {"test_recon": float(reconstruction_loss(recon, encoder.to_float(torch.as_tensor(frames)).to(recon)))}
     if test_states is not None:
-        out.update(perception_metrics(infer_states(encoder, test.images[:k], test.actions[:k]), test_states[:k]))
+        out.update(perception_metrics(infer_states(encoder, test.images[:k], test.actions[:k],
+                                                   ball_contacts=ball_contacts), test_states[:k]))
     return out
 
 
@@ -307,7 +319,7 @@ def train_perception(train: FrameData, test: FrameData, out: Path, cfg: PixelCon
             encoder.windowed = True
             seconds = time.perf_counter() - t0
             row = {"step": step + 1, "lr": _lr(cfg, step), "loss": float(np.mean(losses)),
-                   **evaluate_perception(encoder, test, test_states, cfg.eval_sequences),
+                   **evaluate_perception(encoder, test, test_states, cfg.eval_sequences, cfg.ball_contacts),
                    "train_seconds": round(seconds, 1)}
             losses = []
             rows.append(row)
@@ -421,10 +433,11 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     if train.config != test.config:
         raise ValueError("train and test splits come from different env configs")
     test_states = load_eval_states(data / "test.npz")  # evaluation rows only
+    _check_resumed_index(out, cfg, resume)
     encoder = train_perception(train, test, out / "perception", cfg, test_states=test_states, resume=resume,
                                threads=dynamics.threads, seed=dynamics.seed, device=dynamics.device, log=log)
     t0 = time.perf_counter()
-    train_w, test_w = inferred_windows(encoder, train), inferred_windows(encoder, test)
+    train_w, test_w = (inferred_windows(encoder, d, cfg.ball_contacts) for d in (train, test))
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
         f"({time.perf_counter() - t0:.0f} s)")
 
@@ -432,7 +445,7 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
         # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
         write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": PIXEL_VERSION,
                                         "perception": "perception/last.json", "dynamics": dyn_dir,
-                                        "ball_colors": train.ball_colors})
+                                        "ball_colors": train.ball_colors, "ball_contacts": cfg.ball_contacts})
         return train_windows(windows, test_w, out / dyn_dir, dynamics, data_label=f"{data} ({label})",
                              resume=resume, progress=progress, gifs=gifs, log=log)
 
@@ -459,6 +472,21 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     metrics = out / "perception" / "metrics.csv"  # absent where perception/ is an exported image model
     rows = list(csv.DictReader(metrics.read_text().splitlines())) if metrics.is_file() else []
     return {**result, "perception": rows[-1] if rows else {}, **({"joint": joint} if joint else {})}
+
+
+def _check_resumed_index(out: Path, cfg: PixelConfig, resume: bool) -> None:
+    """Refuse to resume GNN stages that were trained on states estimated otherwise than ``cfg`` asks."""
+    from ..models.pixel import index_ball_contacts
+
+    index = out / "pixel.json"
+    if not (resume and index.is_file() and (out / "dynamics").is_dir()):
+        return
+    was = index_ball_contacts(json.loads(index.read_text()))
+    if was != cfg.ball_contacts:
+        hint = "pass --ball-contacts" if was else "leave out --ball-contacts"
+        raise ValueError(f"{out}: its GNN stages were trained on velocities estimated with ball_contacts={was}, this "
+                         f"run asks for {cfg.ball_contacts}: {hint} to go on, or remove the run's dynamics/ (and "
+                         "joint-*/) to train the GNN again on the image model kept")
 
 
 def _joint_states(directory: Path, dyn_dir: Path, windows: Windows, cfg: PixelConfig, resume: bool,
