@@ -78,7 +78,7 @@ pretrained-pixel: $(STAMP)
 	    --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q; done
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels-1000 --out runs/pixel-avoid-continuous \
 	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 4 --fuse-positions 0.9 --fuse-velocities 0.5 \
-	  --batch-size 256 --eval-windows 500 --seed 1 --threads 1 -q
+	  --batch-size 256 --eval-windows 500 --seed 1 --threads 1 --ball-contacts -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
 	  $(VENV)/bin/gnn-agent export --run runs/pixel-$$p --name $$p; done
 
