@@ -52,8 +52,8 @@ EGO_CONTACT_MARGIN = 0.03
 EGO_AGREE = 0.03
 #: the other balls' contacts inside a step in :func:`velocity_step` (docs/pixels.md, "Velocities"): the
 #: spread (box units per step) of the velocity after a contact that the contact's physics predicts from the
-#: velocities before it, and of one refined position (the image model's error), which together weigh that
-#: prediction against the velocity the observed displacement implies
+#: velocities before it, and of one refined position (about the image model's error, 0.0059 to 0.0064 on the
+#: three presets), which together weigh that prediction against the velocity the observed displacement implies
 CONTACT_VELOCITY_SD = 0.03
 POSITION_SD = 0.0064
 #: whether the velocities resolve the other balls' contacts inside a step, unless asked otherwise (the shipped
@@ -278,10 +278,11 @@ def velocity_step(prev: np.ndarray, pos: np.ndarray, prev_vel: np.ndarray | None
     noisy positions). ``contact`` (B,) bool, where known (the rewards of a recording: -1 for a step
     with an ego contact), says which egos touched a ball in the step, in place of that reading.
 
-    With ``ball_contacts``, a ball other than the ego that touches another ball or the ego within
-    the step is given the velocity after that contact instead of the difference, which blends the
-    velocities before and after it (:func:`_ball_contacts`); rows without a previous velocity
-    are left as they are."""
+    With ``ball_contacts``, a ball other than the ego whose expected flight touches another ball or
+    the ego within the step, where that contact explains its observed position better than free
+    flight, is given the velocity after the contact (the contact's physics weighed against the
+    observed displacement, :func:`_ball_contacts`) in place of the velocity above, which then blends
+    the velocities before and after it; rows without a previous velocity are left as they are."""
     diff = pos - prev
     fresh = np.ones(len(pos), bool) if prev_vel is None else np.isnan(prev_vel).any(axis=(1, 2))
     expect = np.array(diff if prev_vel is None else np.where(fresh[:, None, None], diff, prev_vel), dtype=np.float64)

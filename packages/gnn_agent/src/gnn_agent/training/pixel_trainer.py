@@ -93,9 +93,9 @@ class PixelConfig:
                                         "variance is the dynamics' times (1 - g) / g)", open_unit_float)
     joint_velocity_gain: float = option(0.5, "the same for the velocities", open_unit_float)
     ball_contacts: bool = option(BALL_CONTACTS, "estimate the other balls' velocities after a contact inside a "
-                                 "step (with another ball or the ego) from the contact's physics, instead of the "
-                                 "frames' difference, which blends the velocities before and after it (the shipped "
-                                 "continuous model's recipe; docs/pixels.md, \"Velocities\")")
+                                 "step (with another ball or the ego) from the contact's physics weighed against the "
+                                 "frames, where the frames' difference blends the velocities before and after it (the "
+                                 "shipped continuous model's recipe; docs/pixels.md, \"Velocities\")")
 
 
 @dataclass
