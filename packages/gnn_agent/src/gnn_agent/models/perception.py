@@ -15,8 +15,8 @@ error through that renderer (:func:`refine_positions`).
 Identities over time come from tracking, as in STOVE: a frame's non-ego slots
 are reordered by the assignment that best matches the previous frames'
 constant-velocity prediction (:func:`track`); velocities come from the
-tracked positions and the actions, wall bounces unfolded, the ego's contacts read by the env's rule and the
-other balls' contacts inside a step resolved (:func:`velocity_step`). :func:`best_permutation` is the exact
+tracked positions and the actions, wall bounces unfolded, the ego's contacts read by the env's rule and,
+with ``ball_contacts``, the other balls' contacts inside a step resolved (:func:`velocity_step`). :func:`best_permutation` is the exact
 assignment (all permutations, n <= 7), so nothing needs scipy.
 """
 
