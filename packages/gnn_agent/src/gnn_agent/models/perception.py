@@ -347,7 +347,7 @@ def _ball_contacts(prev: np.ndarray, pos: np.ndarray, vel: np.ndarray, expect: n
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-9)
         if i == 0:  # ball j off the ego
             vn = (expect[:, j] * normal).sum(-1, keepdims=True)
-            bounce = np.ones_like(vn, bool) if config.contact_rule == "stove" else vn < 0
+            bounce = (vn < 0) | (config.contact_rule == "stove")
             changes = [(j, np.where(bounce, expect[:, j] - 2 * vn * normal, expect[:, j]))]
         else:
             rel = (dv * normal).sum(-1, keepdims=True)

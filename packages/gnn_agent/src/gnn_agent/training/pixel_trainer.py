@@ -53,7 +53,7 @@ from ..models.perception import (
     infer_states,
     reconstruction_loss,
 )
-from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION
+from ..models.pixel import PIXEL_FORMAT, PIXEL_VERSION, index_ball_contacts
 from ..options import nonnegative_float, nonnegative_int, open_unit_float, option, positive_float, positive_int
 from ..storage import atomic_write, save_figure, sha256_bytes, write_blob, write_gif, write_json
 from .checkpoint import CheckpointError, load_run
@@ -476,8 +476,6 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
 
 def _check_resumed_index(out: Path, cfg: PixelConfig, resume: bool) -> None:
     """Refuse to resume GNN stages that were trained on states estimated otherwise than ``cfg`` asks."""
-    from ..models.pixel import index_ball_contacts
-
     index = out / "pixel.json"
     if not (resume and index.is_file() and (out / "dynamics").is_dir()):
         return
