@@ -1131,7 +1131,7 @@ def test_compare_passes_the_cost_terms_to_the_planner(monkeypatch, tmp_path):
     plain = report._driver("gnn-mpc", scene("intersection"), world, cem, report.Settings(scene="intersection"))
     terms = report._driver("gnn-mpc", scene("intersection"), world, cem, cfg)
     assert terms.planner.cost(states, p).sum() < plain.planner.cost(states, p).sum()
-    with pytest.raises(ValueError, match="--arrival-reward is for --scene intersection"):
+    with pytest.raises(ValueError, match="--arrival-reward is for the intersection"):
         run(report.Settings(scene="highway", arrival_reward=1.0), tmp_path)
 
 
@@ -1456,3 +1456,164 @@ def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_pa
     assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
     assert "continuous [acceleration, steering]" in (out / "report.md").read_text()
     assert data.load(out / "highway-continuous-train.npz").actions.shape[-1] == 2
+
+
+# ------------------------------------------------------------------ the continuous intersection (docs/driving.md section 3.4)
+@needs_highway
+def test_the_continuous_intersection_is_intersection_v0_with_continuous_action():
+    from highway_env.envs.common.action import ContinuousAction
+    from highway_env.vehicle.controller import ControlledVehicle
+
+    from gnn_agent.driving.adapter import INTERSECTION_STEERING_RANGE
+
+    s = scene("intersection-continuous")
+    assert s.continuous and s.base == "intersection" and s.env_id == scene("intersection").env_id
+    assert s.actions == 2 and s.absolute_axes == scene("intersection").absolute_axes
+    assert s.steering_range == INTERSECTION_STEERING_RANGE
+    env = make_env(s)
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert isinstance(u.action_type, ContinuousAction) and u.action_type.lateral and u.action_type.longitudinal
+    assert u.action_type.steering_range == [-INTERSECTION_STEERING_RANGE, INTERSECTION_STEERING_RANGE]
+    assert not isinstance(u.vehicle, ControlledVehicle)  # a plain kinematic ego: it steers itself through the junction
+    env.close()
+
+
+@needs_highway
+@pytest.mark.parametrize("exit_", [1, 2, 3])
+def test_the_continuous_intersections_data_policy_drives_each_route_to_its_exit(exit_, monkeypatch):
+    """With the road to itself, a target speed near the limit and no noise, the pure pursuit of route k
+    (left, straight, right) takes the ego onto exit k and arrives, on the road nearly all the way (the
+    right turn, 1.7 s at 8.5 m/s on 1 s decisions, leaves its lane by 0.3 m for a step)."""
+    monkeypatch.setattr(data, "INTERSECTION_SPEEDS", (8.0, 9.0))
+    monkeypatch.setattr(data, "INTERSECTION_NOISE", 0.0)
+    s = scene("intersection-continuous")
+    routes = data.ego_routes(s.name)
+    assert len(routes) == 3 and all(r.shape[1] == 2 for r in routes)
+    env = make_env(s, initial_vehicle_count=0, spawn_probability=0.0)
+    env.reset(seed=0)
+    env.unwrapped.road.vehicles = [env.unwrapped.vehicle]  # intersection-v0 always sends one crossing car
+    obs = env.unwrapped.observation_type.observe()
+    policy = data.route_random(np.random.default_rng(exit_), s.steering_range, (routes[exit_ - 1],))
+    done, t, last, lanes, road = False, 0, None, [], []
+    while not done:
+        last = policy(t, last, obs)
+        obs, _, terminated, truncated, info = env.step(last)
+        lanes.append(env.unwrapped.vehicle.lane_index)
+        road.append(env.unwrapped.vehicle.on_road)
+        t, done = t + 1, terminated or truncated
+    u = env.unwrapped
+    assert u.has_arrived(u.vehicle) and lanes[-1][:2] == (f"il{exit_}", f"o{exit_}"), lanes
+    assert np.mean(road) >= 0.8, road
+    env.close()
+
+
+@needs_highway
+def test_the_continuous_intersections_recording_and_its_on_road_cost():
+    w = _recording("intersection-continuous", 60)
+    assert w.meta["policy"] == "route-random" and w.actions.shape == (len(w), data.HORIZON, 2)
+    assert (np.abs(w.actions) <= 1).all() and w.actions[:, 0].std(0).min() > 0.05
+    ego = w.rows[:, 0, :1]  # (N, 1, n, 7): the ego's row is in road coordinates
+    assert mpc.on_road(ego, "intersection-continuous").mean() > 0.9
+    # the planner's on-road test agrees with highway-env's own on a spread of positions around the junction
+    env = make_env("intersection-continuous")
+    env.reset(seed=0)
+    v, network = env.unwrapped.vehicle, env.unwrapped.road.network
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-40, 40, (400, 2))
+    states = np.zeros((400, 1, 10, 7))
+    states[:, 0, 0, 1:3] = points
+    ours = mpc.on_road(states, "intersection-continuous")[:, 0]
+    theirs = []
+    for p in points:
+        v.position = p.copy()
+        v.lane_index = network.get_closest_lane_index(v.position, v.heading)
+        v.lane = network.get_lane(v.lane_index)
+        theirs.append(v.on_road)
+    env.close()
+    assert 0.1 < ours.mean() < 0.9 and np.mean(ours == np.array(theirs)) > 0.97
+    # the cost: the intersection's speed term where on the road, nothing off it; the discrete scene's unchanged
+    states[:, 0, 0, 0], states[:, 0, 0, 3] = 1.0, 9.0
+    cost, discrete = mpc.driving_cost("intersection-continuous"), mpc.driving_cost("intersection")
+    none = np.zeros((400, 1))
+    np.testing.assert_array_equal(cost(states[ours], none[ours]), discrete(states[ours], none[ours]))
+    assert (cost(states[~ours], none[~ours]) == 0).all() and (discrete(states[~ours], none[~ours]) < 0).all()
+
+
+@needs_highway
+def test_compare_runs_the_continuous_intersection(tmp_path, monkeypatch):
+    import json
+
+    from gnn_agent import cli
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    out = tmp_path / "ic"
+    argv = ["compare", "--scene", "intersection-continuous", "--out", str(out), "--transitions", "30",
+            "--test-transitions", "15", "--train-steps", "3", "--episodes", "2", "--population", "8",
+            "--iterations", "1", "--horizon", "2", "--methods", "random,idle,gnn-mpc", "--arrival-reward", "1"]
+    assert cli.main(argv) == 0
+    result = json.loads((out / "rows.json").read_text())
+    assert [r["method"] for r in result["rows"]] == ["random", "idle", "gnn-mpc"]
+    assert all(0 <= r["arrival_rate"] <= 1 for r in result["rows"])
+    assert "route-random data policy" in (out / "report.md").read_text()
+    assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
+
+
+@needs_highway
+def test_a_continuous_ego_arrives_only_on_the_road():
+    """highway-env's has_arrived reads the closest lane: 6 m beside the northern exit lane it says arrived,
+    and the continuous scenes count that only on the road (as the env's reward pays it)."""
+    for name in ("intersection", "intersection-continuous"):
+        env = make_env(name)
+        env.reset(seed=0)
+        u = env.unwrapped
+        lane = u.road.network.get_lane(("il2", "o2", 0))
+        for lateral, on in ((0.0, True), (6.0, False)):
+            u.vehicle.position = lane.position(40.0, lateral)
+            u.vehicle.heading = lane.heading_at(40.0)
+            u.vehicle.lane_index = u.road.network.get_closest_lane_index(u.vehicle.position, u.vehicle.heading)
+            u.vehicle.lane = u.road.network.get_lane(u.vehicle.lane_index)
+            assert u.has_arrived(u.vehicle) and u.vehicle.on_road == on
+            assert mpc.has_arrived(env, name) == (on or not scene(name).continuous)
+        env.close()
+    env = make_env("highway")
+    env.reset(seed=0)
+    assert not mpc.has_arrived(env, "highway")  # no exits
+    env.close()
+
+
+@needs_highway
+def test_the_continuous_intersections_ego_prior_is_highway_envs_kinematic_bicycle(tmp_path):
+    """kinematic_prior with the parameters read from highway-env moves the ego as the env does under
+    random actions (alone on the road: no contact); the scene's model carries it through its checkpoint,
+    and the other continuous scene keeps constant velocity."""
+    from gnn_agent.driving.adapter import ego_kinematics
+    from gnn_agent.driving.model import kinematic_prior, rows_to_frame
+
+    params = ego_kinematics("intersection-continuous")
+    assert params[0] == 15 and params[1] == 5.0 and params[3] == 2.5
+    with pytest.raises(ValueError, match="meta-actions"):
+        ego_kinematics("intersection")
+    env = make_env("intersection-continuous")
+    rng, worst = np.random.default_rng(0), 0.0
+    for seed in range(3):
+        env.reset(seed=seed)
+        env.unwrapped.road.vehicles = [env.unwrapped.vehicle]
+        obs = env.unwrapped.observation_type.observe()
+        for _ in range(6):
+            a = rng.uniform(-1, 1, 2)
+            frame, _, origin = rows_to_frame(torch.as_tensor(obs[None], dtype=torch.float64))
+            pred = kinematic_prior(frame, torch.as_tensor(a[None]), params, 1.0)[0].numpy()
+            obs, *_ = env.step(a)
+            nxt, _, new_origin = rows_to_frame(torch.as_tensor(obs[None], dtype=torch.float64))
+            true = np.concatenate([(new_origin - origin)[0].numpy(), nxt[0, 0, 2:].numpy()])
+            worst = max(worst, float(np.abs(pred - true).max()))
+    env.close()
+    assert worst < 1e-3, worst  # the rows are float32
+    w = _recording("intersection-continuous", 30)
+    net = train.train(w, train.TrainConfig(steps=2, batch=8, hidden=16), log=None)
+    assert net.config.ego_kinematics == params
+    save_model(net, tmp_path / "m.safetensors")
+    assert load_model(tmp_path / "m.safetensors").net.config.ego_kinematics == params
+    assert scene("highway-continuous").ego_kinematics is False

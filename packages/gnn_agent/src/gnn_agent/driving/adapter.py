@@ -47,6 +47,10 @@ def row_width(intent: bool) -> int:
 #: the continuous scene's steering at action 1 (rad): highway-env's default, pi/4, turns the ego by about 4 rad in
 #: one 1 s decision step at 25 m/s (docs/driving.md section 3.3)
 STEERING_RANGE = float(np.pi / 36)
+#: the continuous intersection's steering at action 1 (rad): the ego turns left on a 14 m radius at 9 m/s with about
+#: 0.35 rad, so pi/6 leaves room and keeps a tenth of the range fine (docs/driving.md section 3.4; highway-env's own
+#: intersection-v1 steers +-pi/3)
+INTERSECTION_STEERING_RANGE = float(np.pi / 6)
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,9 @@ class Scene:
     absolute_scale: float
     #: the env's own config keys that the driving code overrides (beside the observation)
     overrides: tuple[tuple[str, Any], ...] = ()
+    #: whether the model starts the ego from highway-env's kinematic bicycle under the action (a continuous
+    #: scene's ego, a plain Vehicle; :func:`ego_kinematics`) rather than from constant velocity
+    ego_kinematics: bool = False
 
     @property
     def continuous(self) -> bool:
@@ -75,8 +82,14 @@ class Scene:
 
     @property
     def base(self) -> str:
-        """The scene whose reward and road this one shares (itself, or ``highway`` for ``highway-continuous``)."""
+        """The scene whose reward and road this one shares (itself, or ``highway`` for ``highway-continuous``,
+        ``intersection`` for ``intersection-continuous``)."""
         return self.name.removesuffix("-continuous")
+
+    @property
+    def steering_range(self) -> float:
+        """A continuous scene's steering at action 1 (rad), read from :attr:`overrides`."""
+        return float(dict(self.overrides)["action"]["steering_range"][1])
 
     def idle_action(self):
         """The action that keeps the ego as it goes: IDLE, or zeros (no acceleration, no steering)."""
@@ -94,6 +107,13 @@ SCENES = {
                                 absolute_axes=(1,), absolute_scale=4.0,
                                 overrides=(("action", {"type": "ContinuousAction",
                                                        "steering_range": [-STEERING_RANGE, STEERING_RANGE]}),)),
+    # intersection-v0 with the same ContinuousAction (a plain kinematic ego, no route of its own), steering
+    # +-INTERSECTION_STEERING_RANGE (docs/driving.md section 3.4)
+    "intersection-continuous": Scene("intersection-continuous", "intersection-v0", nodes=10, actions=2, idle=-1,
+                                     absolute_axes=(0, 1), absolute_scale=50.0,
+                                     overrides=(("action", {"type": "ContinuousAction", "steering_range": [
+                                         -INTERSECTION_STEERING_RANGE, INTERSECTION_STEERING_RANGE]}),),
+                                     ego_kinematics=True),
 }
 
 
@@ -103,6 +123,23 @@ def scene(name: str | Scene) -> Scene:
     if name not in SCENES:
         raise ValueError(f"unknown driving scene {name!r}; available: {sorted(SCENES)}")
     return SCENES[name]
+
+
+def ego_kinematics(name: str | Scene) -> list[float]:
+    """The parameters of the model's kinematic prior for a continuous scene's ego (driving.model.kinematic_prior),
+    read from highway-env: simulation steps per decision, the acceleration and steering at action 1, half
+    the ego's length."""
+    s = scene(name)
+    if not s.continuous:
+        raise ValueError(f"scene {s.name!r} has meta-actions: its ego follows a controller, not the kinematic bicycle")
+    env = make_env(s)
+    env.reset(seed=0)
+    u = env.unwrapped
+    substeps = u.config["simulation_frequency"] // u.config["policy_frequency"]
+    params = [float(substeps), float(u.action_type.acceleration_range[1]), float(u.action_type.steering_range[1]),
+              float(u.vehicle.LENGTH) / 2]
+    env.close()
+    return params
 
 
 def kinematics_config(nodes: int, intent: bool = DEFAULT_INTENT) -> dict[str, Any]:
@@ -139,6 +176,20 @@ def render(env) -> np.ndarray:
         viewer.enabled = True
         frame = env.render()
     return frame
+
+
+def lane_points(env, keys=None, spacing: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Points along lane centres of the env's road, ``spacing`` metres apart (each lane's end too), and
+    each point's half lane width: the lanes ``keys`` (lane indices, in order: a route's centreline), or
+    every lane of the road network."""
+    network = env.unwrapped.road.network
+    lanes = [network.get_lane(k) for k in keys] if keys is not None else list(network.lanes_dict().values())
+    points, half = [], []
+    for lane in lanes:
+        s = np.append(np.arange(0.0, lane.length, spacing), lane.length)
+        points.append(np.array([lane.position(x, 0.0) for x in s]))
+        half.append(np.array([lane.width_at(x) / 2 for x in s]))
+    return np.concatenate(points), np.concatenate(half)
 
 
 def vehicle_row(vehicle, origin=None, intent: bool = DEFAULT_INTENT) -> np.ndarray:

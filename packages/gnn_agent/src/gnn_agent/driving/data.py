@@ -36,6 +36,7 @@ command that re-records them.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -43,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adapter import DEFAULT_INTENT, make_env, road_rows, row_width, scene, vehicle_row
+from .adapter import DEFAULT_INTENT, lane_points, make_env, road_rows, row_width, scene, vehicle_row
 
 HORIZON = 5
 #: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
@@ -101,22 +102,47 @@ def sticky_random(n_actions: int, rng: np.random.Generator) -> Callable[[int, in
 
 #: lanes of highway-fast-v0 (centres at y = 0, 4, 8 m) and the target speeds of the continuous data policy (m/s)
 LANES, SPEEDS = 3, (20.0, 30.0)
+#: the continuous intersection's data policy: its target speeds (m/s; 0 stops) and how far ahead on its route it aims
+#: (m, at least; else one second of driving)
+INTERSECTION_SPEEDS, LOOKAHEAD = (0.0, 10.0), 6.0
+#: the largest noise amplitude of the continuous data policies (drawn per episode up to it): the highway's keeps the
+#: ego on its straight road; the intersection's reaches full steering, whose effect the planner must know (section 3.4)
+HIGHWAY_NOISE, INTERSECTION_NOISE = 0.5, 1.0
+
+
+def _steer_toward(aim: float, heading: float, speed: float, steering_range: float) -> float:
+    """The steering, in units of ``steering_range``, whose yaw rate turns ``heading`` to ``aim`` in one
+    1 s step (highway-env's kinematic bicycle with a 5 m car: yaw rate = v sin(beta) / 2.5 m,
+    tan(steering) = 2 tan(beta))."""
+    beta = np.arcsin(np.clip((aim - heading) * 2.5 / max(speed, 1.0), -1.0, 1.0))
+    return float(np.arctan(2.0 * np.tan(beta)) / steering_range)
+
+
+def _noise(rng: np.random.Generator, largest: float) -> Callable[[], np.ndarray]:
+    """Low-pass filtered uniform noise ``n_t = c n_{t-1} + (1 - c) u_t``, u ~ U(-1, 1)^2, times an amplitude;
+    c ~ U(0, 0.9) and the amplitude ~ U(0, largest) per episode."""
+    c, amp, state = 0.9 * rng.random(), largest * rng.random(), np.zeros(2)
+
+    def step() -> np.ndarray:
+        state[:] = c * state + (1 - c) * rng.uniform(-1.0, 1.0, 2)
+        return amp * state
+
+    return step
 
 
 def smooth_random(rng: np.random.Generator, steering_range: float,
                   lanes: int = LANES) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray]:
-    """The data policy of a continuous scene: ``[acceleration, steering]`` in [-1, 1]^2.
+    """The data policy of the continuous highway: ``[acceleration, steering]`` in [-1, 1]^2.
 
     Uniform actions, even low-pass filtered, leave the road within a few steps (docs/driving.md
     section 3.3), so each action is a feedback toward a sticky random target (a lane and a speed in
     :data:`SPEEDS`; each step kept with probability q ~ U(0, 1) per episode, as :func:`sticky_random`)
-    plus low-pass filtered uniform noise: ``n_t = c n_{t-1} + (1 - c) u_t``, u ~ U(-1, 1)^2, with
-    c ~ U(0, 0.9) and an amplitude ~ U(0, 0.5) per episode; the sum is clipped to [-1, 1]. The feedback
-    (1 s steps, highway-env's kinematic bicycle with a 5 m car): the acceleration that reaches the
-    target speed in 2 s, the steering whose yaw rate turns the heading in one step toward the
-    direction that reaches the target lane's centre in 3 s."""
-    q, c, amp = rng.random(), 0.9 * rng.random(), 0.5 * rng.random()
-    state = {"lane": int(rng.integers(lanes)), "speed": rng.uniform(*SPEEDS), "noise": np.zeros(2)}
+    plus low-pass filtered uniform noise (:func:`_noise`, amplitude up to :data:`HIGHWAY_NOISE`); the sum is clipped to [-1, 1]. The feedback
+    (1 s steps): the acceleration that reaches the target speed in 2 s, the steering that turns the
+    heading in one step toward the direction that reaches the target lane's centre in 3 s."""
+    q = rng.random()
+    noise = _noise(rng, HIGHWAY_NOISE)
+    state = {"lane": int(rng.integers(lanes)), "speed": rng.uniform(*SPEEDS)}
 
     def act(t: int, last: np.ndarray, rows: np.ndarray) -> np.ndarray:
         if t > 0 and rng.random() >= q:
@@ -124,20 +150,67 @@ def smooth_random(rng: np.random.Generator, steering_range: float,
         _, _, y, vx, vy, cos_h, sin_h = rows[0, :7]
         speed, heading = max(np.hypot(vx, vy), 1.0), np.arctan2(sin_h, cos_h)
         accel = (state["speed"] - speed) / 2.0 / 5.0  # units of the +-5 m/s^2 range
-        aim = np.arctan2(4.0 * state["lane"] - y, 3.0 * speed)
-        beta = np.arcsin(np.clip((aim - heading) * 2.5 / speed, -1.0, 1.0))  # yaw rate = v sin(beta) / (L / 2)
-        steer = np.arctan(2.0 * np.tan(beta)) / steering_range
-        state["noise"] = c * state["noise"] + (1 - c) * rng.uniform(-1.0, 1.0, 2)
-        return np.clip(np.array([accel, steer]) + amp * state["noise"], -1.0, 1.0)
+        steer = _steer_toward(np.arctan2(4.0 * state["lane"] - y, 3.0 * speed), heading, speed, steering_range)
+        return np.clip(np.array([accel, steer]) + noise(), -1.0, 1.0)
+
+    return act
+
+
+@functools.cache
+def ego_routes(name: str) -> tuple[np.ndarray, ...]:
+    """The continuous intersection ego's three routes (left, straight, right) as centreline points:
+    its entry lane ``o0 -> ir0``, the turn through the junction, the exit lane."""
+    env = make_env(name)
+    env.reset(seed=0)
+    routes = tuple(lane_points(env, [("o0", "ir0", 0), ("ir0", f"il{k}", 0), (f"il{k}", f"o{k}", 0)])[0]
+                   for k in (1, 2, 3))
+    env.close()
+    return routes
+
+
+def route_random(rng: np.random.Generator, steering_range: float,
+                 routes: tuple[np.ndarray, ...]) -> Callable[[int, np.ndarray, np.ndarray], np.ndarray]:
+    """The data policy of the continuous intersection: pure pursuit along one of ``routes`` (drawn per
+    episode) toward a sticky random target speed in :data:`INTERSECTION_SPEEDS` (redrawn as
+    :func:`smooth_random` redraws its target), plus :func:`_noise` of amplitude up to
+    :data:`INTERSECTION_NOISE`, clipped to [-1, 1]^2. The steering
+    aims at the route's point :data:`LOOKAHEAD` metres (or one second) past the point nearest the ego."""
+    q = rng.random()
+    noise = _noise(rng, INTERSECTION_NOISE)
+    route = routes[int(rng.integers(len(routes)))]
+    state = {"speed": rng.uniform(*INTERSECTION_SPEEDS)}
+    spacing = float(np.linalg.norm(route[1] - route[0]))
+
+    def act(t: int, last: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        if t > 0 and rng.random() >= q:
+            state["speed"] = rng.uniform(*INTERSECTION_SPEEDS)
+        _, x, y, vx, vy, cos_h, sin_h = rows[0, :7]
+        speed, heading = np.hypot(vx, vy), np.arctan2(sin_h, cos_h)
+        near = int(np.argmin(((route - [x, y]) ** 2).sum(1)))
+        j = min(near + int(round(max(LOOKAHEAD, speed) / spacing)), len(route) - 1)
+        turn = (np.arctan2(route[j, 1] - y, route[j, 0] - x) - heading + np.pi) % (2 * np.pi) - np.pi
+        steer = _steer_toward(heading + turn, heading, speed, steering_range)
+        accel = (state["speed"] - speed) / 2.0 / 5.0
+        return np.clip(np.array([accel, steer]) + noise(), -1.0, 1.0)
 
     return act
 
 
 def data_policy(s, rng: np.random.Generator) -> Callable:
-    """The recorder's policy of a scene: :func:`sticky_random` or, continuous, :func:`smooth_random`."""
+    """The recorder's policy of a scene: :func:`sticky_random`, or continuous :func:`smooth_random` on
+    the highway and :func:`route_random` at the intersection."""
+    if s.continuous and s.base == "intersection":
+        return route_random(rng, s.steering_range, ego_routes(s.name))
     if s.continuous:
-        return smooth_random(rng, dict(s.overrides)["action"]["steering_range"][1])
+        return smooth_random(rng, s.steering_range)
     return sticky_random(s.actions, rng)
+
+
+def policy_name(s) -> str:
+    """The name a scene's data policy is recorded under (``meta["policy"]``)."""
+    if s.continuous:
+        return "route-random" if s.base == "intersection" else "smooth-random"
+    return "sticky-random"
 
 
 def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, policy=None,
@@ -197,7 +270,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
                                  _episode_windows(s, snaps, tracked[e], actions[e], crashes[e], horizon, width)):
                 out.extend(part)
     env.close()
-    default = "smooth-random" if s.continuous else "sticky-random"
+    default = policy_name(s)
     meta = {"scene": s.name, "env_id": env_id, "nodes": s.nodes, "actions": s.actions,
             "seed": seed, "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": default
             if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}

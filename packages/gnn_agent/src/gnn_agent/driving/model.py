@@ -3,7 +3,8 @@
 The same architecture as the billiards GNN (docs/design.md section 5) where the
 physics allows it: one round of messages, a factored first edge layer
 ``W_r x_i + W_s x_j + W_e e_ij``, summed messages, a node MLP that corrects a
-physical prior (here constant velocity), and a contact head on the ego's edges
+physical prior (here constant velocity; on the continuous intersection the ego's is
+highway-env's kinematic bicycle under the action, :func:`kinematic_prior`), and a contact head on the ego's edges
 combined by noisy-or into the step's collision probability. It is a separate
 module because the billiards network's priors do not hold on a road: no box and
 no walls to bounce off, no ego that stops at its first touch, no commanded
@@ -101,6 +102,10 @@ class DrivingModelConfig:
     #: whether the ego's action is a continuous vector (highway-env's ContinuousAction: acceleration and
     #: steering in [-1, 1]) instead of a one-hot meta-action; False: a checkpoint written before this field
     continuous: bool = False
+    #: the ego's prior on a continuous scene whose ego is highway-env's kinematic bicycle (``Scene.ego_kinematics``):
+    #: [substeps per decision, acceleration at action 1 (m/s^2), steering at action 1 (rad), half the car's length
+    #: (m)] (:func:`kinematic_prior`); None: constant velocity, as for every other vehicle
+    ego_kinematics: list[float] | None = None
 
     @property
     def row(self) -> int:
@@ -145,6 +150,30 @@ def frame_to_rows(frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor)
 
 def constant_velocity(frame: torch.Tensor, dt: float) -> torch.Tensor:
     return torch.cat([frame[..., :2] + dt * frame[..., 2:4], frame[..., 2:]], dim=-1)
+
+
+def kinematic_prior(frame: torch.Tensor, action: torch.Tensor, params: list[float], dt: float) -> torch.Tensor:
+    """The ego's row (..., 6) of ``frame`` (..., n, 6) moved by highway-env's kinematic bicycle
+    (``Vehicle.step``) under ``action`` (..., 2) = [acceleration, steering] in [-1, 1], held for the
+    decision's ``substeps`` of ``dt / substeps`` s: slip angle beta = atan(tan(steering) / 2), position
+    += speed (cos(h + beta), sin(h + beta)) dt', heading += speed sin(beta) / half length dt', speed
+    += acceleration dt'. The speed is signed (the velocity along the heading: highway-env lets a plain
+    Vehicle reverse); its velocity row is speed (cos h, sin h), as the Kinematics rows give it. The same
+    as the env where the ego has no crash and no speed clip (|speed| < 40 m/s)."""
+    substeps, accel, steer, half = int(params[0]), float(params[1]), float(params[2]), float(params[3])
+    ego = frame[..., 0, :]
+    a = action.clamp(-1.0, 1.0)
+    h = torch.atan2(ego[..., 5], ego[..., 4])
+    speed = ego[..., 2] * ego[..., 4] + ego[..., 3] * ego[..., 5]
+    beta = torch.atan(0.5 * torch.tan(a[..., 1] * steer))
+    x, y, tau = ego[..., 0], ego[..., 1], dt / substeps
+    for _ in range(substeps):
+        x = x + speed * torch.cos(h + beta) * tau
+        y = y + speed * torch.sin(h + beta) * tau
+        h = h + speed * torch.sin(beta) / half * tau
+        speed = speed + a[..., 0] * accel * tau
+    c, s = torch.cos(h), torch.sin(h)
+    return torch.stack([x, y, speed * c, speed * s, c, s], dim=-1)
 
 
 def with_previous(rows: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
@@ -289,6 +318,15 @@ class VehicleGNN(nn.Module):
         return torch.cat([rel_p / cfg.pos_scale, rel_v / cfg.vel_scale, rotate(rel_p) / cfg.pos_scale,
                           rotate(rel_v) / cfg.vel_scale, dist / cfg.pos_scale, dist1 / cfg.pos_scale], dim=-1)
 
+    def prior(self, frame: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The next frame the network corrects: constant velocity, and for the ego with
+        ``config.ego_kinematics`` highway-env's kinematic bicycle under the action (:func:`kinematic_prior`)."""
+        prior = constant_velocity(frame, self.config.dt)
+        if self.config.ego_kinematics is None:
+            return prior
+        ego = kinematic_prior(frame, action, self.config.ego_kinematics, self.config.dt)
+        return torch.cat([ego[:, None], prior[:, 1:]], dim=1)
+
     def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
              action: torch.Tensor, prev: torch.Tensor | None = None,
              prev_mask: torch.Tensor | None = None, intent: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -312,8 +350,7 @@ class VehicleGNN(nn.Module):
         summed = torch.bmm(weight.reshape(b * n, 1, n), hidden.reshape(b * n, n, h)).reshape(b, n, h)
         agg = nn.functional.linear(summed, last.weight) + weight.sum(2, keepdim=True) * last.bias
         out = self.node_mlp(torch.cat([x, agg], dim=-1)) * self.node_std(n)
-        prior = constant_velocity(frame, self.config.dt)
-        nxt = prior + out
+        nxt = self.prior(frame, action) + out
         head = nxt[..., 4:6]
         head = head / torch.sqrt((head**2).sum(-1, keepdim=True) + 1e-9)
         nxt = torch.cat([nxt[..., :4], head], dim=-1) * mask[..., None]

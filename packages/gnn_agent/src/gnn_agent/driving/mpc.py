@@ -20,9 +20,10 @@ the first predicted step in which the ego has arrived by highway-env's rule (on 
 exit lane, 25 m or more past its start), and counts nothing after it, as the
 episode ends there. The planner is the package's CEM
 (categorical over the meta-actions) through its cost-function interface; nothing
-in the planner is driving-specific. A continuous scene (``highway-continuous``) plans
-Gaussian CEM over ``[acceleration, steering]`` in [-1, 1] with the highway's cost (its reward adds
-highway-env's on-road factor, which only a continuous ego can make 0).
+in the planner is driving-specific. A continuous scene (``highway-continuous``,
+``intersection-continuous``) plans Gaussian CEM over ``[acceleration, steering]`` in [-1, 1]
+with its base scene's cost, whose reward adds highway-env's on-road factor, which only a
+continuous ego can make 0 (docs/driving.md sections 3.3 and 3.4).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import numpy as np
 
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
-from .adapter import align_previous, make_env, render, scene
+from .adapter import align_previous, lane_points, make_env, render, scene
 
 #: bytes of freed memory that :func:`reserve_heap` asks malloc to keep at the top of the heap
 HEAP_PAD = 64 << 20
@@ -88,15 +89,45 @@ def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0),
     return reward
 
 
-def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
-    """intersection-v0's reward of a crash-free step before arrival: the speed term."""
+def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0), road: str | None = None) -> np.ndarray:
+    """intersection-v0's reward of a crash-free step before arrival: the speed term; with ``road`` (a
+    scene's name), times whether the ego is on that scene's road (:func:`on_road`: only a continuous
+    ego can leave it, as on the highway)."""
     ego = states[..., 0, :]
-    return _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
+    reward = _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
+    if road is not None:
+        reward = reward * on_road(states, road)
+    return reward
+
+
+@functools.cache
+def road_points(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Points along every lane centre of a scene's road, 0.5 m apart, and their half lane widths
+    (:func:`~gnn_agent.driving.adapter.lane_points`)."""
+    env = make_env(name)
+    env.reset(seed=0)
+    points = lane_points(env)
+    env.close()
+    return points
+
+
+def on_road(states: np.ndarray, name: str) -> np.ndarray:
+    """Whether the ego (row 0, road coordinates) of states ``(..., n, w)`` is within half a lane width of
+    a lane centre of the scene's road: highway-env's ``on_road`` (``lane.on_lane`` of the closest lane)
+    up to its choice of the closest lane, which weighs the heading too."""
+    points, half = road_points(name)
+    xy = states[..., 0, 1:3].reshape(-1, 2)
+    inside = np.zeros(len(xy), dtype=bool)
+    for c0 in range(0, len(xy), 256):  # (256, P) distances at a time
+        d2 = ((xy[c0:c0 + 256, None, :] - points[None]) ** 2).sum(-1)
+        inside[c0:c0 + 256] = (d2 <= half[None] ** 2).any(-1)
+    return inside.reshape(states.shape[:-2])
 
 
 REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "highway": highway_reward, "intersection": intersection_reward,
-    "highway-continuous": functools.partial(highway_reward, on_road=True)}
+    "highway-continuous": functools.partial(highway_reward, on_road=True),
+    "intersection-continuous": functools.partial(intersection_reward, road="intersection-continuous")}
 #: the ego's top speed of a scene (m/s: the highest target speed of its meta-actions), the unit of progress
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
@@ -241,6 +272,17 @@ class Episode:
     frames: list[np.ndarray] = field(default_factory=list, repr=False)
 
 
+def has_arrived(env, name: str) -> bool:
+    """Whether the env's ego has arrived (scenes with exits; False elsewhere): highway-env's
+    ``has_arrived``, which reads the ego's closest lane, and on a continuous scene only on the road,
+    as its reward pays the arrival (a free-steering ego can be metres off the exit lane it is closest
+    to; a meta-action's controller keeps the ego on its lane)."""
+    u = env.unwrapped
+    if not hasattr(u, "has_arrived"):
+        return False
+    return bool(u.has_arrived(u.vehicle) and (u.vehicle.on_road or not scene(name).continuous))
+
+
 def run_episode(name: str, policy, seed: int, record: bool = False, env=None) -> Episode:
     """One seeded episode (``env.reset(seed=seed)``); ``policy(obs) -> action``. The env made here
     observes intent where the policy's ``intent`` is True (MPCDriver on a model with intent)."""
@@ -266,8 +308,7 @@ def run_episode(name: str, policy, seed: int, record: bool = False, env=None) ->
         done = terminated or truncated
         if record:
             ep.frames.append(render(env))
-    u = env.unwrapped
-    ep.arrived = bool(u.has_arrived(u.vehicle)) if hasattr(u, "has_arrived") else False
+    ep.arrived = has_arrived(env, name)
     if own:
         env.close()
     return ep

@@ -75,8 +75,9 @@ def scene_name(text: str) -> str:
 
 @dataclass
 class Settings:
-    scene: str = option("highway", "driving scene: highway (highway-fast-v0), highway-continuous (highway-fast-v0 "
-                        "with ContinuousAction; methods random, idle, ppo, gnn-mpc) or intersection (intersection-v0)",
+    scene: str = option("highway", "driving scene: highway (highway-fast-v0), intersection (intersection-v0), or "
+                        "highway-continuous and intersection-continuous (the same with ContinuousAction; methods random, "
+                        "idle, ppo, gnn-mpc)",
                         scene_name)
     transitions: int = option(10_000, "training transitions recorded for the GNN (and the steps of dqn, ppo)",
                               positive_int)
@@ -189,8 +190,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         raise ValueError("--pair-joint plans without an arrival reward: pass --arrival-reward 0 or drop --pair-joint")
     if cfg.unroll > data.HORIZON:
         raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
-    if cfg.arrival_reward and s.name != "intersection":
-        raise ValueError(f"--arrival-reward is for --scene intersection (the scene with exits), not {s.name}")
+    if cfg.arrival_reward and s.base != "intersection":
+        raise ValueError(f"--arrival-reward is for the intersection's scenes (the scenes with exits), not {s.name}")
     if s.continuous:  # DQN has no continuous form; the oracle's candidates are meta-actions
         bad = [m for m in cfg.method_list() if m == "oracle" or m.startswith("dqn-")]
         if bad:
@@ -354,8 +355,8 @@ def _markdown(result: dict, gif: bool) -> str:
     continuous = scene(s["name"]).continuous
     lines = [f"# gnn-agent on {s['env_id']}" + (" with continuous actions" if continuous else ""), "",
              f"{cfg['transitions']} training transitions ("
-             + ("continuous [acceleration, steering] from the smooth random data policy; idle: the zero action"
-                if continuous else "sticky random actions")
+             + (f"continuous [acceleration, steering] from the {data.policy_name(scene(s['name']))} data policy; "
+                "idle: the zero action" if continuous else "sticky random actions")
              + (f"; and {cfg['pair_transitions']} windows of the two controlled cars of intersection-multi-agent-v0, "
                 "each around itself" if cfg.get("pair_transitions") else "")
              + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..training.metrics import auc
-from .adapter import DEFAULT_INTENT, scene
+from .adapter import DEFAULT_INTENT, ego_kinematics, scene
 from .data import Windows, kinematics_rows
 from .model import (
     FRAME,
@@ -36,6 +36,7 @@ from .model import (
     collision_bce,
     collision_probability,
     constant_velocity,
+    kinematic_prior,
     rows_to_frame,
 )
 
@@ -112,10 +113,15 @@ def check_recording(config: DrivingModelConfig, w: Windows) -> None:
                          "intent=True (`gnn-agent compare --scene ... --intent`, driving.data.record(..., intent=True))")
 
 
-def residual_std(b: Batch, dt: float) -> list[list[float]]:
-    """Std of the 1-step residuals against constant velocity, rows ego / others (crash steps left out)."""
+def residual_std(b: Batch, config: DrivingModelConfig) -> list[list[float]]:
+    """Std of the 1-step residuals against the network's prior (constant velocity; the ego's kinematic
+    bicycle with ``config.ego_kinematics``), rows ego / others (crash steps left out)."""
     ok = b.valid[:, 0] & (b.crash[:, 0] < 0.5)
-    res = b.frame[ok, 1] - constant_velocity(b.frame[ok, 0], dt)
+    prior = constant_velocity(b.frame[ok, 0], config.dt)
+    if config.ego_kinematics is not None:
+        ego = kinematic_prior(b.frame[ok, 0], b.actions[ok, 0], config.ego_kinematics, config.dt)
+        prior = torch.cat([ego[:, None], prior[:, 1:]], dim=1)
+    res = b.frame[ok, 1] - prior
     both = b.mask[ok, 0] & b.mask[ok, 1]
     out = []
     for nodes in (slice(0, 1), slice(1, None)):
@@ -168,9 +174,10 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
     model_cfg = DrivingModelConfig(scene=s.name, actions=s.actions, absolute_axes=list(s.absolute_axes),
                                    absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
                                    ego_history=cfg.ego_history, leader=cfg.leader, intent=cfg.intent,
-                                   continuous=s.continuous)
+                                   continuous=s.continuous,
+                                   ego_kinematics=ego_kinematics(s) if s.ego_kinematics else None)
     check_recording(model_cfg, windows)
-    model_cfg.delta_std = residual_std(full, model_cfg.dt)
+    model_cfg.delta_std = residual_std(full, model_cfg)
     net = VehicleGNN(model_cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
