@@ -1588,13 +1588,13 @@ def test_the_continuous_intersections_ego_prior_is_highway_envs_kinematic_bicycl
     """kinematic_prior with the parameters read from highway-env moves the ego as the env does under
     random actions (alone on the road: no contact); the scene's model carries it through its checkpoint,
     and the other continuous scene keeps constant velocity."""
-    from gnn_agent.driving.adapter import ego_kinematics
+    from gnn_agent.driving.adapter import kinematic_parameters
     from gnn_agent.driving.model import kinematic_prior, rows_to_frame
 
-    params = ego_kinematics("intersection-continuous")
+    params = kinematic_parameters("intersection-continuous")
     assert params[0] == 15 and params[1] == 5.0 and params[3] == 2.5
     with pytest.raises(ValueError, match="meta-actions"):
-        ego_kinematics("intersection")
+        kinematic_parameters("intersection")
     env = make_env("intersection-continuous")
     rng, worst = np.random.default_rng(0), 0.0
     for seed in range(3):
@@ -1614,6 +1614,23 @@ def test_the_continuous_intersections_ego_prior_is_highway_envs_kinematic_bicycl
     w = _recording("intersection-continuous", 30)
     net = train.train(w, train.TrainConfig(steps=2, batch=8, hidden=16), log=None)
     assert net.config.ego_kinematics == params
+    # the network starts the ego from the prior: after two training steps its ego is far better than constant velocity
+    metrics = train.evaluate(net, w)
+    assert metrics["ego_1step_gnn_m"] < 0.1 * metrics["ego_1step_cv_m"], metrics
     save_model(net, tmp_path / "m.safetensors")
     assert load_model(tmp_path / "m.safetensors").net.config.ego_kinematics == params
     assert scene("highway-continuous").ego_kinematics is False
+
+
+def test_the_continuous_intersections_data_policy_brakes_a_reversing_ego_forward(monkeypatch):
+    """A plain Vehicle braked past 0 reverses: the policy reads the signed speed along the heading, so toward a
+    target of 0 it accelerates forward (the unsigned speed would brake it backwards ever faster)."""
+    monkeypatch.setattr(data, "INTERSECTION_SPEEDS", (0.0, 0.0))
+    monkeypatch.setattr(data, "INTERSECTION_NOISE", 0.0)
+    route = np.stack([np.full(50, 2.0), np.linspace(40.0, 15.0, 50)], 1)  # north along x = 2 (heading -pi/2)
+    policy = data.route_random(np.random.default_rng(0), np.pi / 6, (route,))
+    rows = np.zeros((10, 7))
+    rows[0] = [1.0, 2.0, 30.0, 0.0, 5.0, 0.0, -1.0]  # facing north (-y), moving south at 5 m/s: reversing
+    assert policy(0, None, rows)[0] == pytest.approx(0.5)  # (0 - (-5)) / 2 s / 5 m/s^2
+    rows[0, 4] = -5.0  # forward at 5 m/s
+    assert policy(1, None, rows)[0] == pytest.approx(-0.5)

@@ -47,9 +47,9 @@ def row_width(intent: bool) -> int:
 #: the continuous scene's steering at action 1 (rad): highway-env's default, pi/4, turns the ego by about 4 rad in
 #: one 1 s decision step at 25 m/s (docs/driving.md section 3.3)
 STEERING_RANGE = float(np.pi / 36)
-#: the continuous intersection's steering at action 1 (rad): the ego turns left on a 14 m radius at 9 m/s with about
-#: 0.35 rad, so pi/6 leaves room and keeps a tenth of the range fine (docs/driving.md section 3.4; highway-env's own
-#: intersection-v1 steers +-pi/3)
+#: the continuous intersection's steering at action 1 (rad): highway-env's bicycle turns on a radius that does not
+#: depend on the speed, and the right turn's lane (radius 9 m) needs 0.524 rad, pi/6 to within the lane's width, the
+#: left turn's (13 m) 0.37 (docs/driving.md section 3.4; highway-env's own intersection-v1 steers +-pi/3)
 INTERSECTION_STEERING_RANGE = float(np.pi / 6)
 
 
@@ -72,7 +72,7 @@ class Scene:
     #: the env's own config keys that the driving code overrides (beside the observation)
     overrides: tuple[tuple[str, Any], ...] = ()
     #: whether the model starts the ego from highway-env's kinematic bicycle under the action (a continuous
-    #: scene's ego, a plain Vehicle; :func:`ego_kinematics`) rather than from constant velocity
+    #: scene's ego, a plain Vehicle; :func:`kinematic_parameters`) rather than from constant velocity
     ego_kinematics: bool = False
 
     @property
@@ -89,6 +89,8 @@ class Scene:
     @property
     def steering_range(self) -> float:
         """A continuous scene's steering at action 1 (rad), read from :attr:`overrides`."""
+        if not self.continuous:
+            raise ValueError(f"scene {self.name!r} has meta-actions: no steering range")
         return float(dict(self.overrides)["action"]["steering_range"][1])
 
     def idle_action(self):
@@ -125,7 +127,7 @@ def scene(name: str | Scene) -> Scene:
     return SCENES[name]
 
 
-def ego_kinematics(name: str | Scene) -> list[float]:
+def kinematic_parameters(name: str | Scene) -> list[float]:
     """The parameters of the model's kinematic prior for a continuous scene's ego (driving.model.kinematic_prior),
     read from highway-env: simulation steps per decision, the acceleration and steering at action 1, half
     the ego's length."""
@@ -136,6 +138,10 @@ def ego_kinematics(name: str | Scene) -> list[float]:
     env.reset(seed=0)
     u = env.unwrapped
     substeps = u.config["simulation_frequency"] // u.config["policy_frequency"]
+    for name, (low, high) in (("acceleration", u.action_type.acceleration_range),
+                              ("steering", u.action_type.steering_range)):
+        if low != -high:  # the prior maps action 1 to ``high`` and -1 to ``-high``
+            raise ValueError(f"scene {s.name!r}: the {name} range {low, high} is not symmetric")
     params = [float(substeps), float(u.action_type.acceleration_range[1]), float(u.action_type.steering_range[1]),
               float(u.vehicle.LENGTH) / 2]
     env.close()

@@ -106,7 +106,7 @@ LANES, SPEEDS = 3, (20.0, 30.0)
 #: (m, at least; else one second of driving)
 INTERSECTION_SPEEDS, LOOKAHEAD = (0.0, 10.0), 6.0
 #: the largest noise amplitude of the continuous data policies (drawn per episode up to it): the highway's keeps the
-#: ego on its straight road; the intersection's reaches full steering, whose effect the planner must know (section 3.4)
+#: ego on its straight road; the intersection's puts full steering in the data (docs/driving.md section 3.4)
 HIGHWAY_NOISE, INTERSECTION_NOISE = 0.5, 1.0
 
 
@@ -137,9 +137,10 @@ def smooth_random(rng: np.random.Generator, steering_range: float,
     Uniform actions, even low-pass filtered, leave the road within a few steps (docs/driving.md
     section 3.3), so each action is a feedback toward a sticky random target (a lane and a speed in
     :data:`SPEEDS`; each step kept with probability q ~ U(0, 1) per episode, as :func:`sticky_random`)
-    plus low-pass filtered uniform noise (:func:`_noise`, amplitude up to :data:`HIGHWAY_NOISE`); the sum is clipped to [-1, 1]. The feedback
-    (1 s steps): the acceleration that reaches the target speed in 2 s, the steering that turns the
-    heading in one step toward the direction that reaches the target lane's centre in 3 s."""
+    plus low-pass filtered uniform noise (:func:`_noise`, amplitude up to :data:`HIGHWAY_NOISE`); the sum
+    is clipped to [-1, 1]. The feedback (1 s steps): the acceleration that reaches the target speed in
+    2 s, the steering that turns the heading in one step toward the direction that reaches the target
+    lane's centre in 3 s."""
     q = rng.random()
     noise = _noise(rng, HIGHWAY_NOISE)
     state = {"lane": int(rng.integers(lanes)), "speed": rng.uniform(*SPEEDS)}
@@ -185,9 +186,11 @@ def route_random(rng: np.random.Generator, steering_range: float,
         if t > 0 and rng.random() >= q:
             state["speed"] = rng.uniform(*INTERSECTION_SPEEDS)
         _, x, y, vx, vy, cos_h, sin_h = rows[0, :7]
-        speed, heading = np.hypot(vx, vy), np.arctan2(sin_h, cos_h)
+        # the signed speed along the heading: a plain Vehicle reverses when braked past 0, and braking harder would
+        # then drive it backwards faster (the unsigned speed did so: the first recording's fastest ego, -21 m/s)
+        speed, heading = vx * cos_h + vy * sin_h, np.arctan2(sin_h, cos_h)
         near = int(np.argmin(((route - [x, y]) ** 2).sum(1)))
-        j = min(near + int(round(max(LOOKAHEAD, speed) / spacing)), len(route) - 1)
+        j = min(near + int(round(max(LOOKAHEAD, abs(speed)) / spacing)), len(route) - 1)
         turn = (np.arctan2(route[j, 1] - y, route[j, 0] - x) - heading + np.pi) % (2 * np.pi) - np.pi
         steer = _steer_toward(heading + turn, heading, speed, steering_range)
         accel = (state["speed"] - speed) / 2.0 / 5.0

@@ -4,8 +4,8 @@ The same architecture as the billiards GNN (docs/design.md section 5) where the
 physics allows it: one round of messages, a factored first edge layer
 ``W_r x_i + W_s x_j + W_e e_ij``, summed messages, a node MLP that corrects a
 physical prior (here constant velocity; on the continuous intersection the ego's is
-highway-env's kinematic bicycle under the action, :func:`kinematic_prior`), and a contact head on the ego's edges
-combined by noisy-or into the step's collision probability. It is a separate
+highway-env's kinematic bicycle under the action, :func:`kinematic_prior`), and a contact
+head on the ego's edges combined by noisy-or into the step's collision probability. It is a separate
 module because the billiards network's priors do not hold on a road: no box and
 no walls to bounce off, no ego that stops at its first touch, no commanded
 velocity to start the ego from (a meta-action sets a controller's target, not a

@@ -220,6 +220,10 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     # the recordings with intent are other files (the same seeds, two more columns); the keys name it only where on,
     # so that the recordings and models without it keep theirs
     tag, on = ("-intent", {"intent": True}) if cfg.intent else ("", {})
+    # the continuous intersection's recordings and model name its data policy and the ego's prior (only there, so
+    # that the other scenes' keep their keys): a recording of its first policy, which could reverse, is made again
+    if s.ego_kinematics:
+        on = {**on, "policy": data.policy_name(s)}
     train_w = _stage(
         src / f"{s.name}{tag}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT,
                                            **on},
@@ -244,7 +248,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     model = _stage(
         out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
                                     "seed": cfg.seed, **({"pair_transitions": cfg.pair_transitions}
-                                                         if cfg.pair_transitions else {})},
+                                                         if cfg.pair_transitions else {}),
+                                    **({"ego_kinematics": True} if s.ego_kinematics else {})},
         lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
         lambda net, p: save_model(net, p), note("train"))
     metrics = train.evaluate(model, test_w)

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..training.metrics import auc
-from .adapter import DEFAULT_INTENT, ego_kinematics, scene
+from .adapter import DEFAULT_INTENT, kinematic_parameters, scene
 from .data import Windows, kinematics_rows
 from .model import (
     FRAME,
@@ -175,7 +175,7 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
                                    absolute_scale=s.absolute_scale, hidden=cfg.hidden, history=cfg.history,
                                    ego_history=cfg.ego_history, leader=cfg.leader, intent=cfg.intent,
                                    continuous=s.continuous,
-                                   ego_kinematics=ego_kinematics(s) if s.ego_kinematics else None)
+                                   ego_kinematics=kinematic_parameters(s) if s.ego_kinematics else None)
     check_recording(model_cfg, windows)
     model_cfg.delta_std = residual_std(full, model_cfg)
     net = VehicleGNN(model_cfg)
