@@ -176,6 +176,16 @@ def kinematic_prior(frame: torch.Tensor, action: torch.Tensor, params: list[floa
     return torch.stack([x, y, speed * c, speed * s, c, s], dim=-1)
 
 
+def prior_frame(frame: torch.Tensor, action: torch.Tensor, config: DrivingModelConfig) -> torch.Tensor:
+    """The next frame (B, n, 6) the network corrects: constant velocity, and for the ego with
+    ``config.ego_kinematics`` highway-env's kinematic bicycle under the action (:func:`kinematic_prior`)."""
+    prior = constant_velocity(frame, config.dt)
+    if config.ego_kinematics is None:
+        return prior
+    ego = kinematic_prior(frame, action, config.ego_kinematics, config.dt)
+    return torch.cat([ego[:, None], prior[:, 1:]], dim=1)
+
+
 def with_previous(rows: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
     """A state with history: rows (..., n, 7) and the same vehicles' Kinematics rows one step
     earlier (..., n, 7), row i of ``previous`` the vehicle of row i (presence 0 where it was not
@@ -318,15 +328,6 @@ class VehicleGNN(nn.Module):
         return torch.cat([rel_p / cfg.pos_scale, rel_v / cfg.vel_scale, rotate(rel_p) / cfg.pos_scale,
                           rotate(rel_v) / cfg.vel_scale, dist / cfg.pos_scale, dist1 / cfg.pos_scale], dim=-1)
 
-    def prior(self, frame: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The next frame the network corrects: constant velocity, and for the ego with
-        ``config.ego_kinematics`` highway-env's kinematic bicycle under the action (:func:`kinematic_prior`)."""
-        prior = constant_velocity(frame, self.config.dt)
-        if self.config.ego_kinematics is None:
-            return prior
-        ego = kinematic_prior(frame, action, self.config.ego_kinematics, self.config.dt)
-        return torch.cat([ego[:, None], prior[:, 1:]], dim=1)
-
     def step(self, frame: torch.Tensor, mask: torch.Tensor, origin: torch.Tensor,
              action: torch.Tensor, prev: torch.Tensor | None = None,
              prev_mask: torch.Tensor | None = None, intent: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -350,7 +351,7 @@ class VehicleGNN(nn.Module):
         summed = torch.bmm(weight.reshape(b * n, 1, n), hidden.reshape(b * n, n, h)).reshape(b, n, h)
         agg = nn.functional.linear(summed, last.weight) + weight.sum(2, keepdim=True) * last.bias
         out = self.node_mlp(torch.cat([x, agg], dim=-1)) * self.node_std(n)
-        nxt = self.prior(frame, action) + out
+        nxt = prior_frame(frame, action, self.config) + out
         head = nxt[..., 4:6]
         head = head / torch.sqrt((head**2).sum(-1, keepdim=True) + 1e-9)
         nxt = torch.cat([nxt[..., :4], head], dim=-1) * mask[..., None]

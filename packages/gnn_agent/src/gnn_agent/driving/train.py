@@ -36,7 +36,7 @@ from .model import (
     collision_bce,
     collision_probability,
     constant_velocity,
-    kinematic_prior,
+    prior_frame,
     rows_to_frame,
 )
 
@@ -117,11 +117,7 @@ def residual_std(b: Batch, config: DrivingModelConfig) -> list[list[float]]:
     """Std of the 1-step residuals against the network's prior (constant velocity; the ego's kinematic
     bicycle with ``config.ego_kinematics``), rows ego / others (crash steps left out)."""
     ok = b.valid[:, 0] & (b.crash[:, 0] < 0.5)
-    prior = constant_velocity(b.frame[ok, 0], config.dt)
-    if config.ego_kinematics is not None:
-        ego = kinematic_prior(b.frame[ok, 0], b.actions[ok, 0], config.ego_kinematics, config.dt)
-        prior = torch.cat([ego[:, None], prior[:, 1:]], dim=1)
-    res = b.frame[ok, 1] - prior
+    res = b.frame[ok, 1] - prior_frame(b.frame[ok, 0], b.actions[ok, 0], config)
     both = b.mask[ok, 0] & b.mask[ok, 1]
     out = []
     for nodes in (slice(0, 1), slice(1, None)):
