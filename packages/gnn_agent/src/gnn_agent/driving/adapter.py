@@ -22,6 +22,7 @@ default intersection-v0 observation does not give.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,18 +135,15 @@ def kinematic_parameters(name: str | Scene) -> list[float]:
     s = scene(name)
     if not s.continuous:
         raise ValueError(f"scene {s.name!r} has meta-actions: its ego follows a controller, not the kinematic bicycle")
-    env = make_env(s)
-    env.reset(seed=0)
-    u = env.unwrapped
-    substeps = u.config["simulation_frequency"] // u.config["policy_frequency"]
-    for name, (low, high) in (("acceleration", u.action_type.acceleration_range),
-                              ("steering", u.action_type.steering_range)):
-        if low != -high:  # the prior maps action 1 to ``high`` and -1 to ``-high``
-            raise ValueError(f"scene {s.name!r}: the {name} range {low, high} is not symmetric")
-    params = [float(substeps), float(u.action_type.acceleration_range[1]), float(u.action_type.steering_range[1]),
-              float(u.vehicle.LENGTH) / 2]
-    env.close()
-    return params
+    with reset_env(s) as env:
+        u = env.unwrapped
+        substeps = u.config["simulation_frequency"] // u.config["policy_frequency"]
+        for name, (low, high) in (("acceleration", u.action_type.acceleration_range),
+                                  ("steering", u.action_type.steering_range)):
+            if low != -high:  # the prior maps action 1 to ``high`` and -1 to ``-high``
+                raise ValueError(f"scene {s.name!r}: the {name} range {low, high} is not symmetric")
+        return [float(substeps), float(u.action_type.acceleration_range[1]), float(u.action_type.steering_range[1]),
+                float(u.vehicle.LENGTH) / 2]
 
 
 def kinematics_config(nodes: int, intent: bool = DEFAULT_INTENT) -> dict[str, Any]:
@@ -168,6 +166,17 @@ def make_env(name: str | Scene, render_mode: str | None = None, intent: bool = D
     if render_mode == "rgb_array":  # highway-env draws on a display surface otherwise (black with no display)
         full.setdefault("offscreen_rendering", True)
     return gym.make(s.env_id, config=full, render_mode=render_mode)
+
+
+@contextlib.contextmanager
+def reset_env(name: str | Scene):
+    """The scene's env, reset with seed 0 and closed after: for reading its road and settings."""
+    env = make_env(name)
+    try:
+        env.reset(seed=0)
+        yield env
+    finally:
+        env.close()
 
 
 def render(env) -> np.ndarray:

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adapter import DEFAULT_INTENT, lane_points, make_env, road_rows, row_width, scene, vehicle_row
+from .adapter import DEFAULT_INTENT, lane_points, make_env, reset_env, road_rows, row_width, scene, vehicle_row
 
 HORIZON = 5
 #: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
@@ -161,12 +161,9 @@ def smooth_random(rng: np.random.Generator, steering_range: float,
 def ego_routes(name: str) -> tuple[np.ndarray, ...]:
     """The continuous intersection ego's three routes (left, straight, right) as centreline points:
     its entry lane ``o0 -> ir0``, the turn through the junction, the exit lane."""
-    env = make_env(name)
-    env.reset(seed=0)
-    routes = tuple(lane_points(env, [("o0", "ir0", 0), ("ir0", f"il{k}", 0), (f"il{k}", f"o{k}", 0)])[0]
-                   for k in (1, 2, 3))
-    env.close()
-    return routes
+    with reset_env(name) as env:
+        return tuple(lane_points(env, [("o0", "ir0", 0), ("ir0", f"il{k}", 0), (f"il{k}", f"o{k}", 0)])[0]
+                     for k in (1, 2, 3))
 
 
 def route_random(rng: np.random.Generator, steering_range: float,
@@ -202,9 +199,10 @@ def route_random(rng: np.random.Generator, steering_range: float,
 def data_policy(s, rng: np.random.Generator) -> Callable:
     """The recorder's policy of a scene: :func:`sticky_random`, or continuous :func:`smooth_random` on
     the highway and :func:`route_random` at the intersection."""
-    if s.continuous and s.base == "intersection":
+    name = policy_name(s)
+    if name == "route-random":
         return route_random(rng, s.steering_range, ego_routes(s.name))
-    if s.continuous:
+    if name == "smooth-random":
         return smooth_random(rng, s.steering_range)
     return sticky_random(s.actions, rng)
 

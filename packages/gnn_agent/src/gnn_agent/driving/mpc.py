@@ -38,7 +38,7 @@ import numpy as np
 
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
-from .adapter import align_previous, lane_points, make_env, render, scene
+from .adapter import align_previous, lane_points, make_env, render, reset_env, scene
 
 #: bytes of freed memory that :func:`reserve_heap` asks malloc to keep at the top of the heap
 HEAP_PAD = 64 << 20
@@ -104,11 +104,8 @@ def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0), road: str | 
 def road_points(name: str) -> tuple[np.ndarray, np.ndarray]:
     """Points along every lane centre of a scene's road, 0.5 m apart, and their half lane widths
     (:func:`~gnn_agent.driving.adapter.lane_points`)."""
-    env = make_env(name)
-    env.reset(seed=0)
-    points = lane_points(env)
-    env.close()
-    return points
+    with reset_env(name) as env:
+        return lane_points(env)
 
 
 def on_road(states: np.ndarray, name: str) -> np.ndarray:
@@ -138,14 +135,12 @@ EXIT_DISTANCE = 25.0
 def exit_lanes(name: str) -> np.ndarray:
     """The scene's exit lanes as rows ``[start x, start y, direction x, direction y, length, width]``,
     read from highway-env's road network (``il*`` to ``o*`` lanes, all straight)."""
-    env = make_env(name)
-    env.reset(seed=0)
     rows = []
-    for (a, b, _), lane in env.unwrapped.road.network.lanes_dict().items():
-        if a.startswith("il") and b.startswith("o"):
-            start, end = np.asarray(lane.start, float), np.asarray(lane.end, float)
-            rows.append([*start, *((end - start) / lane.length), lane.length, lane.width_at(0)])
-    env.close()
+    with reset_env(name) as env:
+        for (a, b, _), lane in env.unwrapped.road.network.lanes_dict().items():
+            if a.startswith("il") and b.startswith("o"):
+                start, end = np.asarray(lane.start, float), np.asarray(lane.end, float)
+                rows.append([*start, *((end - start) / lane.length), lane.length, lane.width_at(0)])
     if not rows:
         raise ValueError(f"scene {name!r} has no exit lanes (il* -> o*) to arrive on")
     return np.asarray(rows)

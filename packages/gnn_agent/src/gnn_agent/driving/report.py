@@ -220,9 +220,9 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     # the recordings with intent are other files (the same seeds, two more columns); the keys name it only where on,
     # so that the recordings and models without it keep theirs
     tag, on = ("-intent", {"intent": True}) if cfg.intent else ("", {})
-    # the continuous intersection's recordings and model name its data policy and the ego's prior (only there, so
-    # that the other scenes' keep their keys): a recording of its first policy, which could reverse, is made again
-    if s.ego_kinematics:
+    # the route-following policy's recordings name it (only there, so that the other scenes' keep their keys): a
+    # recording of its first version, which could reverse, is made again
+    if data.policy_name(s) == "route-random":
         on = {**on, "policy": data.policy_name(s)}
     train_w = _stage(
         src / f"{s.name}{tag}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT,
