@@ -1551,12 +1551,15 @@ def test_compare_runs_the_continuous_intersection(tmp_path, monkeypatch):
     out = tmp_path / "ic"
     argv = ["compare", "--scene", "intersection-continuous", "--out", str(out), "--transitions", "30",
             "--test-transitions", "15", "--train-steps", "3", "--episodes", "2", "--population", "8",
-            "--iterations", "1", "--horizon", "2", "--methods", "random,idle,gnn-mpc", "--arrival-reward", "1"]
+            "--iterations", "1", "--horizon", "2", "--methods", "random,idle,gnn-mpc", "--arrival-reward", "1",
+            "--overlap"]
     assert cli.main(argv) == 0
     result = json.loads((out / "rows.json").read_text())
     assert [r["method"] for r in result["rows"]] == ["random", "idle", "gnn-mpc"]
     assert all(0 <= r["arrival_rate"] <= 1 for r in result["rows"])
-    assert "route-random data policy" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "route-random data policy" in report and "with the geometric overlap term" in report
+    assert json.loads((out / "episodes-gnn-mpc.json.key.json").read_text())["overlap"] is True
     assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
 
 
@@ -1634,3 +1637,67 @@ def test_the_continuous_intersections_data_policy_brakes_a_reversing_ego_forward
     assert policy(0, None, rows)[0] == pytest.approx(0.5)  # (0 - (-5)) / 2 s / 5 m/s^2
     rows[0, 4] = -5.0  # forward at 5 m/s
     assert policy(1, None, rows)[0] == pytest.approx(-0.5)
+
+
+def _two_vehicles(rel, ego_heading, other_heading, rel_velocity=(0.0, 0.0), present=1.0):
+    """Rows of an ego and one other vehicle as the adapter gives them (the other's position and velocity
+    relative to the ego, headings absolute)."""
+    rows = np.zeros((2, 7))
+    rows[:, 0] = 1.0, present
+    rows[0, 5:7] = np.cos(ego_heading), np.sin(ego_heading)
+    rows[1, 1:3], rows[1, 3:5] = rel, rel_velocity
+    rows[1, 5:7] = np.cos(other_heading), np.sin(other_heading)
+    return rows
+
+
+@needs_highway
+def test_overlap_probability_finds_every_overlap_of_highway_envs_boxes():
+    from highway_env import utils
+    from highway_env.vehicle.kinematics import Vehicle
+
+    assert mpc.vehicle_size() == (Vehicle.LENGTH, Vehicle.WIDTH) == (5.0, 2.0)
+    rng = np.random.default_rng(0)
+    truth, ours = [], []
+    for _ in range(2000):
+        he, ho = rng.uniform(-np.pi, np.pi, 2)
+        rel = rng.uniform(-7.0, 7.0, 2)
+        a, b = Vehicle(None, np.zeros(2), he), Vehicle(None, rel, ho)
+        truth.append(utils.are_polygons_intersecting(a.polygon(), b.polygon(), np.zeros(2), np.zeros(2))[0])
+        ours.append(mpc.overlap_probability(_two_vehicles(rel, he, ho), times=(0.0,)) > 0.5)
+    truth, ours = np.array(truth), np.array(ours)
+    assert 0.2 < truth.mean() < 0.4
+    assert ours[truth].all()  # no overlap missed
+    assert ours[~truth].mean() < 0.12  # the bounding box's excess between parallel and perpendicular: 7% here
+    # exact where the headings are parallel or perpendicular, 0 for an absent vehicle
+    for rel, ho, touching in [((4.9, 0.0), 0.0, True), ((5.1, 0.0), 0.0, False), ((0.0, 1.9), np.pi, True),
+                              ((0.0, 2.1), 0.0, False), ((3.4, 0.0), np.pi / 2, True), ((3.6, 0.0), np.pi / 2, False),
+                              ((0.0, 3.4), np.pi / 2, True), ((0.0, 3.6), -np.pi / 2, False)]:
+        assert (mpc.overlap_probability(_two_vehicles(rel, 0.0, ho)) > 0.5) == touching, (rel, ho)
+    assert mpc.overlap_probability(_two_vehicles((0.0, 0.0), 0.0, 0.0, present=0.0)) == 0.0
+    # the ego's heading turns the test with it
+    assert mpc.overlap_probability(_two_vehicles((0.0, 4.9), np.pi / 2, np.pi / 2)) > 0.5
+    assert mpc.overlap_probability(_two_vehicles((4.9, 0.0), np.pi / 2, np.pi / 2)) < 0.5
+
+
+@needs_highway
+def test_overlap_probability_finds_a_crossing_inside_the_step():
+    # a car 8 m to the ego's left at the step's end, crossing at 16 m/s: it passed through the ego mid-step
+    rows = _two_vehicles((0.0, 8.0), 0.0, np.pi / 2, rel_velocity=(0.0, 16.0))
+    assert mpc.overlap_probability(rows, times=(0.0,)) < 1e-6 < 1 - 1e-6 < mpc.overlap_probability(rows)
+    # the same with a step of half the length: it was 4 m away at the step's start, and never touched
+    assert mpc.overlap_probability(rows, dt=0.25) < 1e-3
+
+
+@needs_highway
+def test_overlap_term_counts_a_predicted_touch_as_a_crash_the_head_missed():
+    touch = _two_vehicles((1.0, 0.0), 0.0, 0.0)
+    apart = _two_vehicles((30.0, 0.0), 0.0, 0.0)
+    states = np.stack([touch, apart])[:, None]  # (B, H = 1, n, 7)
+    states[:, 0, 0, 3] = 9.0  # the ego at full speed: the speed term's reward 1
+    head = np.zeros((2, 1))  # the collision head sees no crash
+    plain = mpc.driving_cost("intersection", crash_cost=100)(states, head)
+    both = mpc.driving_cost("intersection", crash_cost=100, overlap=True)(states, head)
+    np.testing.assert_allclose(plain[:, 0], [-1.0, -1.0])
+    np.testing.assert_allclose(both[:, 0], [100.0, -1.0], atol=1e-3)
+    # where the head already says crash, the term adds nothing
+    np.testing.assert_allclose(mpc.driving_cost("intersection", 100, overlap=True)(states, np.ones((2, 1))), 100.0)

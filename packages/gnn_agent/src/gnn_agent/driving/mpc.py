@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..extras import require
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
 from .adapter import align_previous, lane_points, make_env, render, reset_env, scene
@@ -163,8 +164,9 @@ def progress(states: np.ndarray, top_speed: float) -> np.ndarray:
 
 
 def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0.0,
-                 arrival_reward: float = 0.0) -> CostFunction:
-    """The planner cost of a scene (module docstring); the two optional terms are off at 0."""
+                 arrival_reward: float = 0.0, overlap: bool = False, dt: float = 1.0) -> CostFunction:
+    """The planner cost of a scene (module docstring); the two optional terms are off at 0, the overlap
+    term (with the model's step ``dt``, s) where ``overlap``."""
     s = scene(name)
     reward = REWARDS[s.name]
     lanes = exit_lanes(s.name) if arrival_reward else None
@@ -183,7 +185,61 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
             alive_before = alive_before * ~before  # the episode ended at the arrival: nothing counts after it
         return alive_before * (crash_cost * p - (1 - p) * r)
 
-    return cost
+    if not overlap:
+        return cost
+
+    def cost_with_overlap(states: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return cost(states, 1.0 - (1.0 - np.clip(p, 0.0, 1.0)) * (1.0 - overlap_probability(states, dt)))
+
+    return cost_with_overlap
+
+
+#: times within a step (fractions of it, back from its end) at which :func:`overlap_probability` tests the boxes
+OVERLAP_TIMES = (0.0, 0.25, 0.5, 0.75)
+#: the width of :func:`overlap_probability`'s logistic edge, in units of the boxes' summed half extents
+OVERLAP_SOFTNESS = 0.05
+
+
+@functools.cache
+def vehicle_size() -> tuple[float, float]:
+    """highway-env's vehicle length and width (m), the boxes of :func:`overlap_probability`."""
+    require("driving")
+    from highway_env.vehicle.kinematics import Vehicle
+
+    return float(Vehicle.LENGTH), float(Vehicle.WIDTH)
+
+
+def overlap_probability(states: np.ndarray, dt: float = 1.0, times=OVERLAP_TIMES,
+                        softness: float = OVERLAP_SOFTNESS) -> np.ndarray:
+    """States ``(..., n, w)`` (rows as :mod:`~gnn_agent.driving.adapter` gives them: every other row's
+    position and velocity relative to the ego, headings absolute) -> ``(...)`` a probability that the
+    ego's box touches another vehicle's within the step that ends at the state.
+
+    At each time ``tau`` of ``times`` (fractions of the step ``dt``, back from its end) every other
+    vehicle's relative position is taken back along its relative velocity, ``r - tau dt v``, and read in
+    the ego's heading frame; against it stand the half extents of the two boxes' Minkowski sum's bounding
+    box in that frame (``L/2 + L/2 |cos phi| + W/2 |sin phi|`` along, ``W/2 + L/2 |sin phi| + W/2 |cos phi|``
+    across, ``phi`` the headings' difference, ``L, W`` :func:`vehicle_size`), exact for parallel and
+    perpendicular headings and larger than the true overlap region between them. ``q``, the larger of the
+    two ratios, is under 1 where the bounding boxes overlap; a vehicle's probability is a logistic of
+    ``(1 - q) / softness`` at its closest time, 0 where it is absent, and the vehicles combine by noisy-or."""
+    length, width = vehicle_size()
+    states = np.asarray(states, dtype=np.float64)
+    ego, other = states[..., 0, :], states[..., 1:, :]
+    cos_e, sin_e = ego[..., 5:6], ego[..., 6:7]
+    cos_phi = np.abs(cos_e * other[..., 5] + sin_e * other[..., 6])
+    sin_phi = np.abs(cos_e * other[..., 6] - sin_e * other[..., 5])
+    along_extent = length / 2 * (1 + cos_phi) + width / 2 * sin_phi
+    across_extent = width / 2 * (1 + cos_phi) + length / 2 * sin_phi
+    q = np.full(other.shape[:-1], np.inf)
+    for tau in times:
+        x = other[..., 1] - tau * dt * other[..., 3]
+        y = other[..., 2] - tau * dt * other[..., 4]
+        along, across = np.abs(x * cos_e + y * sin_e), np.abs(y * cos_e - x * sin_e)
+        q = np.minimum(q, np.maximum(along / along_extent, across / across_extent))
+    p = 0.5 * (1.0 + np.tanh((1.0 - q) / (2.0 * softness)))  # the logistic, without overflow
+    p = np.where(other[..., 0] > 0.5, p, 0.0)
+    return 1.0 - np.prod(1.0 - p, axis=-1)
 
 
 # ------------------------------------------------------------------ policies
@@ -223,15 +279,17 @@ class MPCDriver:
     :func:`run_episode` makes it so from the driver's ``intent``); a mismatch raises."""
 
     def __init__(self, model, name: str, cem: CEMConfig | None = None, crash_cost: float = 10.0,
-                 seed: int = 0, progress_reward: float = 0.0, arrival_reward: float = 0.0) -> None:
+                 seed: int = 0, progress_reward: float = 0.0, arrival_reward: float = 0.0,
+                 overlap: bool = False) -> None:
+        self.dt = float(getattr(getattr(model, "config", None), "dt", 1.0))
         self.planner = CEMPlanner(model, cem or CEMConfig(horizon=5, population=64, elites=8, iterations=3),
-                                  seed=seed, cost=driving_cost(name, crash_cost, progress_reward, arrival_reward))
+                                  seed=seed, cost=driving_cost(name, crash_cost, progress_reward, arrival_reward,
+                                                               overlap, self.dt))
         self.seed = seed
         self.history = bool(getattr(model, "history", False))
         #: whether the model reads intent: the env must then observe it (run_episode)
         self.intent = bool(getattr(model, "intent", False))
         self._check_width = getattr(model, "check_width", None)
-        self.dt = float(getattr(getattr(model, "config", None), "dt", 1.0))
         self.last: np.ndarray | None = None
 
     def state(self, obs: np.ndarray) -> np.ndarray:

@@ -145,7 +145,7 @@ def sharing_drivers(model, cars: int = 2, **kwargs: Any) -> list[SharingDriver]:
 class JointDriver:
     """One CEM plan over both controlled cars' meta-actions (module docstring): ``driver(observations)``
     -> one meta-action per car. Joint action ``j`` is ``(j // A, j % A)``, A the model's meta-actions.
-    ``crash_cost``, ``progress_reward`` and ``arrival_reward`` are each car's terms of
+    ``crash_cost``, ``progress_reward``, ``arrival_reward`` and ``overlap`` are each car's terms of
     :func:`~gnn_agent.driving.mpc.driving_cost`, scored with either car's crash probability; an
     arrival reward is refused (each car's cost drops what follows its own predicted arrival, its
     share of the other car's crash too). A crash between the two cars is predicted in both frames,
@@ -155,13 +155,14 @@ class JointDriver:
     cars = 2
 
     def __init__(self, model, cem: CEMConfig | None = None, crash_cost: float = 10.0, seed: int = 0,
-                 progress_reward: float = 0.0, arrival_reward: float = 0.0) -> None:
+                 progress_reward: float = 0.0, arrival_reward: float = 0.0, overlap: bool = False) -> None:
         if arrival_reward:
             raise ValueError("a joint plan takes no arrival reward: pass --arrival-reward 0 with --pair-joint")
         self.views = [MPCDriver(model, SCENE) for _ in range(self.cars)]  # each car's state, with its history
         self.intent = self.views[0].intent
         self.actions = int(model.action_spec.dim)
-        car_cost = driving_cost(SCENE, crash_cost, progress_reward, arrival_reward)
+        car_cost = driving_cost(SCENE, crash_cost, progress_reward, arrival_reward, overlap,
+                                self.views[0].dt)
 
         def pair_cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
             either = 1.0 - np.prod(1.0 - np.clip(p, 0.0, 1.0), axis=1)  # (B, H): either car crashes

@@ -98,6 +98,9 @@ class Settings:
                                     "speed (0: off)", nonnegative_float)
     arrival_reward: float = option(0.0, "planner bonus for the ego's arrival, after which nothing counts "
                                    "(intersection; 0: off)", nonnegative_float)
+    overlap: bool = option(False, "the planner's crash probability also from a geometric test of the predicted rows "
+                           "(the ego's box against each other vehicle's within each step, driving.mpc."
+                           "overlap_probability), combined with the collision head's by noisy-or")
     methods: str = option(",".join(METHODS), "comma-separated methods (dqn-N, ppo-N: SB3 trained for N steps)",
                           method_names)
     pair_episodes: int = option(0, f"episodes of {multi.ENV_ID} (two cars, each planning with the GNN; "
@@ -142,7 +145,7 @@ def _stage(path: Path, key: dict, make, load, save, note=None):
 def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
     if method == "gnn-mpc":
         return MPCDriver(world, s.name, cem, crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward,
-                         arrival_reward=cfg.arrival_reward)
+                         arrival_reward=cfg.arrival_reward, overlap=cfg.overlap)
     if method == "oracle":
         return OracleDriver(s.name, depth=cfg.oracle_depth, crash_cost=cfg.crash_cost)
     return {"random": lambda: RandomDriver(s.actions, continuous=s.continuous),
@@ -152,7 +155,8 @@ def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
 def _pair_drivers(method: str, s, world, cem: CEMConfig, cfg: Settings) -> list:
     """The two cars' policies of a pair method (``gnn-mpc-shared``: :func:`multi.sharing_drivers`;
     ``gnn-mpc-joint``: one :class:`multi.JointDriver` for both)."""
-    terms = dict(crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward, arrival_reward=cfg.arrival_reward)
+    terms = dict(crash_cost=cfg.crash_cost, progress_reward=cfg.progress_reward, arrival_reward=cfg.arrival_reward,
+                 overlap=cfg.overlap)
     if method == "gnn-mpc-shared":
         return multi.sharing_drivers(world, cem=cem, **terms)
     if method == "gnn-mpc-joint":
@@ -263,7 +267,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     # what GNN-MPC's episodes depend on: the planner's settings and the model file
     mpc_key = {"cem": asdict(cem), "crash_cost": cfg.crash_cost, "model": sha256_file(out / "model.safetensors")}
     # the optional cost terms only where on, so that the episodes of the default cost keep their keys
-    mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward") if getattr(cfg, k)})
+    mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward", "overlap") if getattr(cfg, k)})
     for method in cfg.method_list():
         key: dict = {"scene": s.name, "episodes": cfg.episodes}
         env = None
@@ -387,7 +391,7 @@ def _markdown(result: dict, gif: bool) -> str:
               "the same seeded episodes as every row. GNN-MPC: "
               f"CEM horizon {cfg['horizon']}, {cfg['population']} candidates, {cfg['iterations']} iterations, crash "
               f"cost {cfg['crash_cost']:g}, progress reward {cfg['progress_reward']:g}, arrival reward "
-              f"{cfg['arrival_reward']:g}.", "",
+              f"{cfg['arrival_reward']:g}" + (", with the geometric overlap term" if cfg.get("overlap") else "") + ".", "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
