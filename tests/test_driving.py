@@ -1559,7 +1559,9 @@ def test_compare_runs_the_continuous_intersection(tmp_path, monkeypatch):
     assert all(0 <= r["arrival_rate"] <= 1 for r in result["rows"])
     report = (out / "report.md").read_text()
     assert "route-random data policy" in report and "with the geometric overlap term" in report
-    assert json.loads((out / "episodes-gnn-mpc.json.key.json").read_text())["overlap"] is True
+    assert "not on the exit beside the ego's start" in report
+    key = json.loads((out / "episodes-gnn-mpc.json.key.json").read_text())
+    assert key["overlap"] is True and key["arrivals"] == "not-own-approach"
     assert load_model(out / "model.safetensors").action_spec == ActionSpec(discrete=False, dim=2)
 
 
@@ -1584,6 +1586,29 @@ def test_a_continuous_ego_arrives_only_on_the_road():
     env.reset(seed=0)
     assert not mpc.has_arrived(env, "highway")  # no exits
     env.close()
+
+
+@needs_highway
+def test_a_continuous_ego_does_not_arrive_by_turning_back_onto_its_own_approach():
+    """highway-env counts the exit beside the ego's start (il0 -> o0, the oncoming lane of its own approach)
+    as an arrival; no destination is drawn there, and the continuous scene does not count it."""
+    for name in ("intersection", "intersection-continuous"):
+        env = make_env(name)
+        env.reset(seed=0)
+        u = env.unwrapped
+        assert u.vehicle.lane_index[0] == mpc.EGO_APPROACH  # the ego starts on the approach the rule names
+        lane = u.road.network.get_lane(("il0", mpc.EGO_APPROACH, 0))
+        u.vehicle.position, u.vehicle.heading = lane.position(40.0, 0.0), lane.heading_at(40.0)
+        u.vehicle.lane_index = u.road.network.get_closest_lane_index(u.vehicle.position, u.vehicle.heading)
+        u.vehicle.lane = u.road.network.get_lane(u.vehicle.lane_index)
+        assert u.has_arrived(u.vehicle) and u.vehicle.on_road
+        assert mpc.has_arrived(env, name) == (not scene(name).continuous)
+        env.close()
+        # the planner's arrival term: every exit on the meta-action scene, all but that one on the continuous
+        lanes = mpc.exit_lanes(name)
+        start = np.asarray(lane.start, dtype=float)
+        own = np.isclose(lanes[:, :2], start).all(1)
+        assert len(lanes) == (4 if not scene(name).continuous else 3) and own.sum() == (0 if scene(name).continuous else 1)
 
 
 @needs_highway

@@ -130,16 +130,22 @@ REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
 EXIT_DISTANCE = 25.0
+#: the node of the ego's own approach: highway-env's intersection starts its first controlled vehicle on the lane
+#: ``o0 -> ir0`` and draws its destination from the other three arms (``IntersectionEnv._make_vehicles``), so on a
+#: continuous scene the exit ``il0 -> o0`` is a turn back, not an arrival (:func:`has_arrived`, :func:`exit_lanes`)
+EGO_APPROACH = "o0"
 
 
 @functools.cache
 def exit_lanes(name: str) -> np.ndarray:
     """The scene's exit lanes as rows ``[start x, start y, direction x, direction y, length, width]``,
-    read from highway-env's road network (``il*`` to ``o*`` lanes, all straight)."""
+    read from highway-env's road network (``il*`` to ``o*`` lanes, all straight); on a continuous scene
+    not the ego's own approach's (:data:`EGO_APPROACH`)."""
     rows = []
+    own = EGO_APPROACH if scene(name).continuous else None
     with reset_env(name) as env:
         for (a, b, _), lane in env.unwrapped.road.network.lanes_dict().items():
-            if a.startswith("il") and b.startswith("o"):
+            if a.startswith("il") and b.startswith("o") and b != own:
                 start, end = np.asarray(lane.start, float), np.asarray(lane.end, float)
                 rows.append([*start, *((end - start) / lane.length), lane.length, lane.width_at(0)])
     if not rows:
@@ -329,11 +335,15 @@ def has_arrived(env, name: str) -> bool:
     """Whether the env's ego has arrived (scenes with exits; False elsewhere): highway-env's
     ``has_arrived``, which reads the ego's closest lane, and on a continuous scene only on the road,
     as its reward pays the arrival (a free-steering ego can be metres off the exit lane it is closest
-    to; a meta-action's controller keeps the ego on its lane)."""
+    to; a meta-action's controller keeps the ego on its lane), and not on its own approach's exit
+    (:data:`EGO_APPROACH`: highway-env's rule pays a free-steering ego for swerving into the oncoming
+    lane beside its start, which SB3's PPO learned; a meta-action's route never goes there)."""
     u = env.unwrapped
     if not hasattr(u, "has_arrived"):
         return False
-    return bool(u.has_arrived(u.vehicle) and (u.vehicle.on_road or not scene(name).continuous))
+    if not scene(name).continuous:
+        return bool(u.has_arrived(u.vehicle))
+    return bool(u.has_arrived(u.vehicle) and u.vehicle.on_road and u.vehicle.lane_index[1] != EGO_APPROACH)
 
 
 def run_episode(name: str, policy, seed: int, record: bool = False, env=None) -> Episode:

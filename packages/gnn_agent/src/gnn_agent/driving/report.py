@@ -270,6 +270,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward", "overlap") if getattr(cfg, k)})
     for method in cfg.method_list():
         key: dict = {"scene": s.name, "episodes": cfg.episodes}
+        if s.continuous and s.base == "intersection":  # arrivals counted without the ego's own approach's exit
+            key["arrivals"] = "not-own-approach"
         env = None
         baseline = baselines.parse(method, cfg.transitions)
         if baseline:
@@ -391,7 +393,9 @@ def _markdown(result: dict, gif: bool) -> str:
               "the same seeded episodes as every row. GNN-MPC: "
               f"CEM horizon {cfg['horizon']}, {cfg['population']} candidates, {cfg['iterations']} iterations, crash "
               f"cost {cfg['crash_cost']:g}, progress reward {cfg['progress_reward']:g}, arrival reward "
-              f"{cfg['arrival_reward']:g}" + (", with the geometric overlap term" if cfg.get("overlap") else "") + ".", "",
+              f"{cfg['arrival_reward']:g}" + (", with the geometric overlap term" if cfg.get("overlap") else "") + "."
+              + (" Arrivals: highway-env's rule, on the road and not on the exit beside the ego's start "
+                 "(driving.mpc.has_arrived)." if continuous and s["name"].startswith("intersection") else ""), "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
