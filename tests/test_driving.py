@@ -1708,7 +1708,8 @@ def test_overlap_probability_finds_every_overlap_of_highway_envs_boxes():
 def test_overlap_probability_finds_a_crossing_inside_the_step():
     # a car 8 m to the ego's left at the step's end, crossing at 16 m/s: it passed through the ego mid-step
     rows = _two_vehicles((0.0, 8.0), 0.0, np.pi / 2, rel_velocity=(0.0, 16.0))
-    assert mpc.overlap_probability(rows, times=(0.0,)) < 1e-6 < 1 - 1e-6 < mpc.overlap_probability(rows)
+    assert mpc.overlap_probability(rows, times=(0.0,)) < 1e-6
+    assert mpc.overlap_probability(rows) > 1 - 1e-6
     # the same with a step of half the length: it was 4 m away at the step's start, and never touched
     assert mpc.overlap_probability(rows, dt=0.25) < 1e-3
 
@@ -1726,3 +1727,60 @@ def test_overlap_term_counts_a_predicted_touch_as_a_crash_the_head_missed():
     np.testing.assert_allclose(both[:, 0], [100.0, -1.0], atol=1e-3)
     # where the head already says crash, the term adds nothing
     np.testing.assert_allclose(mpc.driving_cost("intersection", 100, overlap=True)(states, np.ones((2, 1))), 100.0)
+
+
+@needs_highway
+def test_overlap_probability_combines_every_present_vehicle_by_noisy_or():
+    rng = np.random.default_rng(1)
+    rows = np.zeros((5, 7))
+    rows[:, 0] = 1.0
+    rows[:, 5] = 1.0  # everyone heading east, the ego at the origin
+    rows[1, 1:3] = 40.0, 0.0  # far ahead
+    rows[2, 0] = 0.0  # absent, where it would overlap
+    rows[3, 1:3] = 0.0, 2.1  # a graze beside the ego: q = 1.05, p about 0.27
+    rows[4, 1:3] = 5.15, 0.0  # a graze ahead: q = 1.03, p about 0.35
+    alone = [mpc.overlap_probability(rows[[0, k]]) for k in (3, 4)]
+    assert all(0.1 < a < 0.5 for a in alone)
+    np.testing.assert_allclose(mpc.overlap_probability(rows), 1 - (1 - alone[0]) * (1 - alone[1]), rtol=1e-12)
+    # any (..., n, w) batch, history columns included, row by row the same
+    batch = np.repeat(np.repeat(np.concatenate([rows, rows], axis=1)[None, None], 3, 0), 2, 1)  # (3, 2, 5, 14)
+    batch[..., 1:3] += rng.normal(scale=0.5, size=batch[..., 1:3].shape) * (np.arange(5) > 0)[:, None]
+    out = mpc.overlap_probability(batch)
+    assert out.shape == (3, 2)
+    for i in range(3):
+        for j in range(2):
+            assert out[i, j] == mpc.overlap_probability(batch[i, j])
+
+
+@needs_highway
+def test_the_driver_tests_overlap_over_its_models_step():
+    class Half(KinematicModel):  # a model whose step is a quarter of a second
+        config = type("Config", (), {"dt": 0.25})()
+
+    rows = _two_vehicles((0.0, 8.0), 0.0, np.pi / 2, rel_velocity=(0.0, 16.0))[None, None]  # crossing within 1 s
+    head = np.zeros((1, 1))
+    one = mpc.MPCDriver(KinematicModel(continuous=True), "intersection-continuous", crash_cost=100, overlap=True)
+    quarter = mpc.MPCDriver(Half(continuous=True), "intersection-continuous", crash_cost=100, overlap=True)
+    assert one.planner.cost(rows, head)[0, 0] > 99 and abs(quarter.planner.cost(rows, head)[0, 0]) < 1
+
+
+def test_episode_keys_name_the_arrival_rule_only_where_the_ego_steers_at_exits():
+    from gnn_agent.driving.report import episode_key
+
+    for name in ("highway", "intersection", "highway-continuous"):
+        assert episode_key(scene(name), 50) == {"scene": name, "episodes": 50}
+    assert episode_key(scene("intersection-continuous"), 50) == {
+        "scene": "intersection-continuous", "episodes": 50, "arrivals": mpc.ARRIVAL_RULE}
+
+
+@needs_highway
+def test_a_joint_plan_counts_an_overlap_in_either_cars_rows_as_the_pairs_crash():
+    from gnn_agent.driving import multi
+
+    apart, touch = _two_vehicles((30.0, 0.0), 0.0, 0.0), _two_vehicles((1.0, 0.0), 0.0, 0.0)
+    states = np.stack([np.stack([apart, apart]), np.stack([apart, touch])])[:, :, None]  # (B, cars, H = 1, n, 7)
+    head = np.zeros((2, 2, 1))
+    plain = multi.JointDriver(KinematicModel(), crash_cost=100).planner.cost(states, head)
+    both = multi.JointDriver(KinematicModel(), crash_cost=100, overlap=True).planner.cost(states, head)
+    np.testing.assert_allclose(both[0], plain[0])  # nobody touches: the term adds nothing
+    assert plain[1, 0] <= 0 and both[1, 0] > 99  # car 1 touches: the pair's crash, in both cars' costs

@@ -88,6 +88,12 @@ class Scene:
         return self.name.removesuffix("-continuous")
 
     @property
+    def free_ego_at_exits(self) -> bool:
+        """Whether the ego steers itself at an intersection's exits (a continuous intersection scene): there
+        an arrival counts only on the road and not back on its own approach (driving.mpc.has_arrived)."""
+        return self.continuous and self.base == "intersection"
+
+    @property
     def steering_range(self) -> float:
         """A continuous scene's steering at action 1 (rad), read from :attr:`overrides`."""
         if not self.continuous:

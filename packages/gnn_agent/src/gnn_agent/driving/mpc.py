@@ -130,10 +130,13 @@ REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
 EXIT_DISTANCE = 25.0
-#: the node of the ego's own approach: highway-env's intersection starts its first controlled vehicle on the lane
-#: ``o0 -> ir0`` and draws its destination from the other three arms (``IntersectionEnv._make_vehicles``), so on a
+#: the node of the ego's own approach: highway-env's intersection starts its first controlled vehicle (the ego;
+#: in the two-car scene the second starts on ``o1``) on the lane ``o0 -> ir0``, and its destination is never ``o0``
+#: (the config sets ``o1``; ``IntersectionEnv._make_vehicles`` draws from ``o1``..``o3`` where it sets none), so on a
 #: continuous scene the exit ``il0 -> o0`` is a turn back, not an arrival (:func:`has_arrived`, :func:`exit_lanes`)
 EGO_APPROACH = "o0"
+#: the name of :func:`has_arrived`'s rule on continuous intersection scenes, in their episodes' keys
+ARRIVAL_RULE = "not-own-approach"
 
 
 @functools.cache
@@ -142,7 +145,7 @@ def exit_lanes(name: str) -> np.ndarray:
     read from highway-env's road network (``il*`` to ``o*`` lanes, all straight); on a continuous scene
     not the ego's own approach's (:data:`EGO_APPROACH`)."""
     rows = []
-    own = EGO_APPROACH if scene(name).continuous else None
+    own = EGO_APPROACH if scene(name).free_ego_at_exits else None
     with reset_env(name) as env:
         for (a, b, _), lane in env.unwrapped.road.network.lanes_dict().items():
             if a.startswith("il") and b.startswith("o") and b != own:
@@ -215,7 +218,7 @@ def vehicle_size() -> tuple[float, float]:
     return float(Vehicle.LENGTH), float(Vehicle.WIDTH)
 
 
-def overlap_probability(states: np.ndarray, dt: float = 1.0, times=OVERLAP_TIMES,
+def overlap_probability(states: np.ndarray, dt: float = 1.0, times: tuple[float, ...] = OVERLAP_TIMES,
                         softness: float = OVERLAP_SOFTNESS) -> np.ndarray:
     """States ``(..., n, w)`` (rows as :mod:`~gnn_agent.driving.adapter` gives them: every other row's
     position and velocity relative to the ego, headings absolute) -> ``(...)`` a probability that the
@@ -228,7 +231,10 @@ def overlap_probability(states: np.ndarray, dt: float = 1.0, times=OVERLAP_TIMES
     across, ``phi`` the headings' difference, ``L, W`` :func:`vehicle_size`), exact for parallel and
     perpendicular headings and larger than the true overlap region between them. ``q``, the larger of the
     two ratios, is under 1 where the bounding boxes overlap; a vehicle's probability is a logistic of
-    ``(1 - q) / softness`` at its closest time, 0 where it is absent, and the vehicles combine by noisy-or."""
+    ``(1 - q) / softness`` at its closest time, 0 where it is absent, and the vehicles combine by noisy-or.
+    Within the step every vehicle is taken to move straight at its end-of-step relative velocity (a turning
+    ego's yaw and slip are not followed), and a touch between two of the ``times`` can be missed
+    (docs/driving.md section 3.4)."""
     length, width = vehicle_size()
     states = np.asarray(states, dtype=np.float64)
     ego, other = states[..., 0, :], states[..., 1:, :]
@@ -337,11 +343,12 @@ def has_arrived(env, name: str) -> bool:
     as its reward pays the arrival (a free-steering ego can be metres off the exit lane it is closest
     to; a meta-action's controller keeps the ego on its lane), and not on its own approach's exit
     (:data:`EGO_APPROACH`: highway-env's rule pays a free-steering ego for swerving into the oncoming
-    lane beside its start, which SB3's PPO learned; a meta-action's route never goes there)."""
+    lane beside its start, which SB3's PPO learned; a meta-action's route never goes there). The env
+    itself still ends such an episode and pays its arrival reward: the episode's return includes it."""
     u = env.unwrapped
     if not hasattr(u, "has_arrived"):
         return False
-    if not scene(name).continuous:
+    if not scene(name).free_ego_at_exits:
         return bool(u.has_arrived(u.vehicle))
     return bool(u.has_arrived(u.vehicle) and u.vehicle.on_road and u.vehicle.lane_index[1] != EGO_APPROACH)
 

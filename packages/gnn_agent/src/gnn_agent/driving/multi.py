@@ -39,7 +39,7 @@ import numpy as np
 from ..extras import require
 from ..planning import ActionSpec, CEMConfig, CEMPlanner
 from .adapter import DEFAULT_INTENT, absolute_rows, kinematics_config, scene
-from .mpc import MPCDriver, driving_cost, mean_ci, wilson
+from .mpc import MPCDriver, driving_cost, mean_ci, overlap_probability, wilson
 
 ENV_ID = "intersection-multi-agent-v0"
 #: the single-agent scene whose GNN, actions and cost the cars use
@@ -161,11 +161,14 @@ class JointDriver:
         self.views = [MPCDriver(model, SCENE) for _ in range(self.cars)]  # each car's state, with its history
         self.intent = self.views[0].intent
         self.actions = int(model.action_spec.dim)
-        car_cost = driving_cost(SCENE, crash_cost, progress_reward, arrival_reward, overlap,
-                                self.views[0].dt)
+        car_cost = driving_cost(SCENE, crash_cost, progress_reward, arrival_reward)
+        dt = self.views[0].dt
 
         def pair_cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
-            either = 1.0 - np.prod(1.0 - np.clip(p, 0.0, 1.0), axis=1)  # (B, H): either car crashes
+            p = np.clip(p, 0.0, 1.0)
+            if overlap:  # each car's own overlap term joins its crash probability, before "either car"
+                p = 1.0 - (1.0 - p) * (1.0 - overlap_probability(states, dt))
+            either = 1.0 - np.prod(1.0 - p, axis=1)  # (B, H): either car crashes
             return np.mean([car_cost(states[:, i], either) for i in range(self.cars)], axis=0)
 
         self.pair = _PairModel(model, self.actions)

@@ -34,7 +34,7 @@ from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_j
 from . import baselines, data, multi, train
 from .adapter import DEFAULT_INTENT, SCENES, scene
 from .model import load_model, save_model
-from .mpc import ConstantDriver, Episode, MPCDriver, RandomDriver, reserve_heap, run_episode, summarize
+from .mpc import ARRIVAL_RULE, ConstantDriver, Episode, MPCDriver, RandomDriver, reserve_heap, run_episode, summarize
 from .oracle import OracleDriver
 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
@@ -140,6 +140,16 @@ def _stage(path: Path, key: dict, make, load, save, note=None):
     if note:
         note(time.perf_counter() - start)
     return obj
+
+
+def episode_key(s, episodes: int) -> dict:
+    """What every method's episodes of scene ``s`` depend on before the method's own settings: the scene,
+    the number of episodes and, where the ego steers itself at exits, the arrival rule (so that episodes
+    counted under another rule are played again)."""
+    key: dict = {"scene": s.name, "episodes": episodes}
+    if s.free_ego_at_exits:
+        key["arrivals"] = ARRIVAL_RULE
+    return key
 
 
 def _driver(method: str, s, world, cem: CEMConfig, cfg: Settings):
@@ -269,9 +279,7 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     # the optional cost terms only where on, so that the episodes of the default cost keep their keys
     mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward", "overlap") if getattr(cfg, k)})
     for method in cfg.method_list():
-        key: dict = {"scene": s.name, "episodes": cfg.episodes}
-        if s.continuous and s.base == "intersection":  # arrivals counted without the ego's own approach's exit
-            key["arrivals"] = "not-own-approach"
+        key = episode_key(s, cfg.episodes)
         env = None
         baseline = baselines.parse(method, cfg.transitions)
         if baseline:
@@ -395,7 +403,8 @@ def _markdown(result: dict, gif: bool) -> str:
               f"cost {cfg['crash_cost']:g}, progress reward {cfg['progress_reward']:g}, arrival reward "
               f"{cfg['arrival_reward']:g}" + (", with the geometric overlap term" if cfg.get("overlap") else "") + "."
               + (" Arrivals: highway-env's rule, on the road and not on the exit beside the ego's start "
-                 "(driving.mpc.has_arrived)." if continuous and s["name"].startswith("intersection") else ""), "",
+                 "(driving.mpc.has_arrived; the env still ends such an episode and pays its arrival reward)."
+                 if scene(s["name"]).free_ego_at_exits else ""), "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
