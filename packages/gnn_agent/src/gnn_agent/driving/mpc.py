@@ -18,7 +18,13 @@ meta-actions set only its speed, so the progress is its predicted speed times th
 step); ``arrival_reward`` (intersection) adds a bonus at
 the first predicted step in which the ego has arrived by highway-env's rule (on an
 exit lane, 25 m or more past its start), and counts nothing after it, as the
-episode ends there. The planner is the package's CEM
+episode ends there. ``overlap`` (off by default; on in the continuous intersection's
+documented command, docs/driving.md section 3.4) joins p_t by noisy-or with
+:func:`overlap_probability`, a geometric test of the predicted rows: whether the
+ego's box and another vehicle's touch at a few times within the step. The learned
+collision head, trained on the data policy's windows, gave 0.02 or less to every
+step of the continuous intersection's chosen plans that crashed within 5 steps in
+a copy of the env (docs/driving-log.md section 3.5). The planner is the package's CEM
 (categorical over the meta-actions) through its cost-function interface; nothing
 in the planner is driving-specific. A continuous scene (``highway-continuous``,
 ``intersection-continuous``) plans Gaussian CEM over ``[acceleration, steering]`` in [-1, 1]
