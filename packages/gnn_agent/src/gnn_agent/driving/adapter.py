@@ -52,6 +52,13 @@ STEERING_RANGE = float(np.pi / 36)
 #: depend on the speed, and the right turn's lane (radius 9 m) needs 0.524 rad, pi/6 to within the lane's width, the
 #: left turn's (13 m) 0.37 (docs/driving.md section 3.4; highway-env's own intersection-v1 steers +-pi/3)
 INTERSECTION_STEERING_RANGE = float(np.pi / 6)
+#: the intersection's arm the ego starts on: highway-env starts its first controlled vehicle (the ego; in the two-car
+#: scene the second starts on arm 1) on the lane ``o0 -> ir0``, and its destination is never ``o0`` (the config sets
+#: ``o1``; ``IntersectionEnv._make_vehicles`` draws from ``o1``..``o3`` where it sets none)
+EGO_ARM = 0
+#: the node of the ego's own approach; on a continuous scene the exit ``il0 -> o0`` is a turn back, not an arrival
+#: (driving.mpc.has_arrived, driving.mpc.exit_lanes)
+EGO_APPROACH = f"o{EGO_ARM}"
 
 
 @dataclass(frozen=True)

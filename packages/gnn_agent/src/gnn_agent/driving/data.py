@@ -44,7 +44,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adapter import DEFAULT_INTENT, lane_points, make_env, reset_env, road_rows, row_width, scene, vehicle_row
+from .adapter import (
+    DEFAULT_INTENT,
+    EGO_APPROACH,
+    EGO_ARM,
+    lane_points,
+    make_env,
+    reset_env,
+    road_rows,
+    row_width,
+    scene,
+    vehicle_row,
+)
 
 HORIZON = 5
 #: the version of the recording format (1: no ``prev`` and ``step``; its files have no ``format`` key)
@@ -161,9 +172,10 @@ def smooth_random(rng: np.random.Generator, steering_range: float,
 def ego_routes(name: str) -> tuple[np.ndarray, ...]:
     """The continuous intersection ego's three routes (left, straight, right) as centreline points:
     its entry lane ``o0 -> ir0``, the turn through the junction, the exit lane."""
+    entry = (EGO_APPROACH, f"ir{EGO_ARM}", 0)
     with reset_env(name) as env:
-        return tuple(lane_points(env, [("o0", "ir0", 0), ("ir0", f"il{k}", 0), (f"il{k}", f"o{k}", 0)])[0]
-                     for k in (1, 2, 3))
+        return tuple(lane_points(env, [entry, (entry[1], f"il{k}", 0), (f"il{k}", f"o{k}", 0)])[0]
+                     for k in range(4) if k != EGO_ARM)
 
 
 def route_random(rng: np.random.Generator, steering_range: float,
@@ -210,7 +222,7 @@ def data_policy(s, rng: np.random.Generator) -> Callable:
 def policy_name(s) -> str:
     """The name a scene's data policy is recorded under (``meta["policy"]``)."""
     if s.continuous:
-        return "route-random" if s.base == "intersection" else "smooth-random"
+        return "route-random" if s.free_ego_at_exits else "smooth-random"
     return "sticky-random"
 
 

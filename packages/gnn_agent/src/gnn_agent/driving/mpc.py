@@ -45,7 +45,7 @@ import numpy as np
 from ..extras import require
 from ..planning import CEMConfig, CEMPlanner
 from ..planning.objective import CostFunction
-from .adapter import align_previous, lane_points, make_env, render, reset_env, scene
+from .adapter import EGO_APPROACH, align_previous, lane_points, make_env, render, reset_env, scene
 
 #: bytes of freed memory that :func:`reserve_heap` asks malloc to keep at the top of the heap
 HEAP_PAD = 64 << 20
@@ -136,11 +136,6 @@ REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
 EXIT_DISTANCE = 25.0
-#: the node of the ego's own approach: highway-env's intersection starts its first controlled vehicle (the ego;
-#: in the two-car scene the second starts on ``o1``) on the lane ``o0 -> ir0``, and its destination is never ``o0``
-#: (the config sets ``o1``; ``IntersectionEnv._make_vehicles`` draws from ``o1``..``o3`` where it sets none), so on a
-#: continuous scene the exit ``il0 -> o0`` is a turn back, not an arrival (:func:`has_arrived`, :func:`exit_lanes`)
-EGO_APPROACH = "o0"
 #: the name of :func:`has_arrived`'s rule on continuous intersection scenes, in their episodes' keys
 ARRIVAL_RULE = "not-own-approach"
 
@@ -149,7 +144,7 @@ ARRIVAL_RULE = "not-own-approach"
 def exit_lanes(name: str) -> np.ndarray:
     """The scene's exit lanes as rows ``[start x, start y, direction x, direction y, length, width]``,
     read from highway-env's road network (``il*`` to ``o*`` lanes, all straight); on a continuous scene
-    not the ego's own approach's (:data:`EGO_APPROACH`)."""
+    not the ego's own approach's (:data:`~gnn_agent.driving.adapter.EGO_APPROACH`)."""
     rows = []
     own = EGO_APPROACH if scene(name).free_ego_at_exits else None
     with reset_env(name) as env:
@@ -348,7 +343,7 @@ def has_arrived(env, name: str) -> bool:
     ``has_arrived``, which reads the ego's closest lane, and on a continuous scene only on the road,
     as its reward pays the arrival (a free-steering ego can be metres off the exit lane it is closest
     to; a meta-action's controller keeps the ego on its lane), and not on its own approach's exit
-    (:data:`EGO_APPROACH`: highway-env's rule pays a free-steering ego for swerving into the oncoming
+    (:data:`~gnn_agent.driving.adapter.EGO_APPROACH`: highway-env's rule pays a free-steering ego for swerving into the oncoming
     lane beside its start, which SB3's PPO learned; a meta-action's route never goes there). The env
     itself still ends such an episode and pays its arrival reward: the episode's return includes it."""
     u = env.unwrapped

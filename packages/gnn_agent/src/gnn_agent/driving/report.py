@@ -236,8 +236,9 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     tag, on = ("-intent", {"intent": True}) if cfg.intent else ("", {})
     # the route-following policy's recordings name it (only there, so that the other scenes' keep their keys): a
     # recording of its first version, which could reverse, is made again
-    if data.policy_name(s) == "route-random":
-        on = {**on, "policy": data.policy_name(s)}
+    recorded_by = data.policy_name(s)
+    if recorded_by == "route-random":
+        on = {**on, "policy": recorded_by}
     train_w = _stage(
         src / f"{s.name}{tag}-train.npz", {"transitions": cfg.transitions, "seed": cfg.seed, "format": data.FORMAT,
                                            **on},
@@ -371,10 +372,11 @@ def _steps(result: dict) -> str:
 
 def _markdown(result: dict, gif: bool) -> str:
     s, cfg, m = result["scene"], result["settings"], result["metrics"]
-    continuous = scene(s["name"]).continuous
+    sc = scene(s["name"])
+    continuous = sc.continuous
     lines = [f"# gnn-agent on {s['env_id']}" + (" with continuous actions" if continuous else ""), "",
              f"{cfg['transitions']} training transitions ("
-             + (f"continuous [acceleration, steering] from the {data.policy_name(scene(s['name']))} data policy; "
+             + (f"continuous [acceleration, steering] from the {data.policy_name(sc)} data policy; "
                 "idle: the zero action" if continuous else "sticky random actions")
              + (f"; and {cfg['pair_transitions']} windows of the two controlled cars of intersection-multi-agent-v0, "
                 "each around itself" if cfg.get("pair_transitions") else "")
@@ -404,7 +406,7 @@ def _markdown(result: dict, gif: bool) -> str:
               f"{cfg['arrival_reward']:g}" + (", with the geometric overlap term" if cfg.get("overlap") else "") + "."
               + (" Arrivals: highway-env's rule, on the road and not on the exit beside the ego's start "
                  "(driving.mpc.has_arrived; the env still ends such an episode and pays its arrival reward)."
-                 if scene(s["name"]).free_ego_at_exits else ""), "",
+                 if sc.free_ego_at_exits else ""), "",
               "| method | return (95% CI) | crash rate (Wilson 95%) | arrival rate | steps | decision ms (median / p95) |",
               "|---|---|---|---|---|---|"]
     for r in result["rows"]:
