@@ -199,6 +199,14 @@ def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
     assert m["collision_auc"] > 0.9, m
     untrained = train.evaluate(VehicleGNN(net.config), tiny)
     assert untrained["collision_auc"] < 0.8 and untrained["ego_1step_ratio"] > 1, untrained
+    # the intervals over the recording's episodes hold their AUC; the planner's reading with the overlap term
+    # sees the predicted boxes, which an untrained head does not
+    for r in (m, untrained):
+        for key in ("collision_auc", "collision_auc_overlap"):
+            assert r[f"{key}_low"] <= r[key] <= r[f"{key}_high"], r
+        assert r["collision_episodes"] == 1 + np.sum(np.diff(tiny.step) <= 0) and r["collision_positives"] > 5
+    assert untrained["collision_auc_overlap"] > untrained["collision_auc"] + 0.15, untrained
+    assert untrained["collision_auc_high"] - untrained["collision_auc_low"] > 0.1  # 23 episodes: a wide interval
     save_model(net, tmp_path / "m.safetensors")
     model = load_model(tmp_path / "m.safetensors")
     states = data.kinematics_rows(tiny.rows[:3, 0])

@@ -264,3 +264,41 @@ def test_curves_use_a_log_axis_with_labels_over_decades():
     fig.canvas.draw()
     assert loss.get_yscale() == "log" and len(_tick_labels(loss, "y")) >= 5
     plt.close(fig)
+
+
+def test_auc_counts_ties_half_weights_as_multiplicities_and_is_nan_without_a_class():
+    from gnn_agent.training.metrics import auc
+
+    rng = np.random.default_rng(3)
+    scores = np.round(rng.normal(size=300), 1)  # many ties
+    labels = rng.random(300) < 0.2
+    scores[labels] += 1.0
+    pos, neg = scores[labels], scores[~labels]
+    pairs = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    assert auc(scores, labels) == pytest.approx(pairs / (len(pos) * len(neg)), abs=1e-12)
+    assert auc([0.1, 0.9, 0.5], [0, 1, 0]) == 1.0 and auc([0.9, 0.1], [0, 1]) == 0.0 and auc([1, 1], [0, 1]) == 0.5
+    # a weight is the sample repeated; rows of weights give one AUC each
+    w = rng.integers(0, 4, 300)
+    rep = np.repeat(np.arange(300), w)
+    assert auc(scores, labels, w) == pytest.approx(auc(scores[rep], labels[rep]), abs=1e-12)
+    both = auc(scores, labels, np.stack([np.ones(300), w]))
+    assert both.shape == (2,) and both[1] == pytest.approx(auc(scores[rep], labels[rep]), abs=1e-12)
+    assert np.isnan(auc([0.1, 0.2], [0, 0])) and np.isnan(auc([0.1, 0.2], [1, 1]))
+
+
+def test_auc_interval_resamples_whole_groups():
+    from gnn_agent.training.metrics import auc, auc_interval
+
+    rng = np.random.default_rng(4)
+    scores = rng.normal(size=60)
+    labels = rng.random(60) < 0.3
+    scores[labels] += 1.5
+    lo, hi = auc_interval(scores, labels, np.arange(60))
+    assert lo < auc(scores, labels) < hi and hi - lo > 0.05
+    assert auc_interval(scores, labels, np.arange(60)) == (lo, hi)  # seeded
+    # ten copies of each sample in one group each: the same resamples, so the same interval
+    copies = np.repeat(np.arange(60), 10)
+    assert auc_interval(scores[copies], labels[copies], copies) == pytest.approx((lo, hi), abs=1e-12)
+    # the copies taken as independent samples would give a far narrower interval
+    lo_i, hi_i = auc_interval(scores[copies], labels[copies], np.arange(600))
+    assert hi_i - lo_i < 0.5 * (hi - lo)

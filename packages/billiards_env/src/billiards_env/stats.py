@@ -87,12 +87,14 @@ def bootstrap_mean_interval(values: Sequence[float], confidence: float = CONFIDE
     x = np.asarray(values, dtype=np.float64)
     if x.ndim != 1 or len(x) == 0 or not np.isfinite(x).all():
         raise ValueError("need a non-empty 1-D sequence of finite values")
-    return _percentile_bootstrap(lambda idx: x[idx].mean(axis=1), len(x), confidence, resamples, seed)
+    return percentile_bootstrap(lambda idx: x[idx].mean(axis=1), len(x), confidence, resamples, seed)
 
 
-def _percentile_bootstrap(statistic, n: int, confidence: float, resamples: int, seed: int) -> tuple[float, float]:
+def percentile_bootstrap(statistic, n: int, confidence: float = CONFIDENCE, resamples: int = RESAMPLES,
+                         seed: int = 0) -> tuple[float, float]:
     """The ``confidence`` percentile interval of ``statistic(idx)`` over seeded resamples ``idx``
-    (k, n) of n independent units with replacement, drawn in chunks that bound the memory at 1000 x n."""
+    (k, n) of n independent units with replacement, drawn in chunks that bound the memory at 1000 x n.
+    ``statistic`` returns one value per resample (k,); resamples where it is undefined (nan) are left out."""
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     rng = np.random.default_rng(seed)
@@ -101,7 +103,9 @@ def _percentile_bootstrap(statistic, n: int, confidence: float, resamples: int, 
         stop = min(start + 1000, resamples)
         values[start:stop] = statistic(rng.integers(0, n, (stop - start, n)))
     half = (1.0 - confidence) / 2
-    lo, hi = np.quantile(values, [half, 1.0 - half])
+    if np.isnan(values).all():
+        raise ValueError("the statistic is undefined (nan) on every resample")
+    lo, hi = np.nanquantile(values, [half, 1.0 - half])
     return float(lo), float(hi)
 
 
@@ -121,7 +125,7 @@ def bootstrap_ratio_interval(numerators: Sequence[float], denominators: Sequence
         with np.errstate(divide="ignore", invalid="ignore"):  # a resample of zero denominators only: inf
             return a[idx].sum(axis=1) / b[idx].sum(axis=1)
 
-    return _percentile_bootstrap(ratio, len(a), confidence, resamples, seed)
+    return percentile_bootstrap(ratio, len(a), confidence, resamples, seed)
 
 
 @dataclass(frozen=True)

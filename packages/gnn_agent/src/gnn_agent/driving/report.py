@@ -395,8 +395,15 @@ def _markdown(result: dict, gif: bool) -> str:
             if f"{who}_{k}step_gnn_m" in m:
                 lines.append(f"| {who}, {k}-step position error | {m[f'{who}_{k}step_gnn_m']:.3f} | "
                              f"{m[f'{who}_{k}step_cv_m']:.3f} | {m[f'{who}_{k}step_ratio']:.2f} |")
-    lines += ["", f"Collision AUC (1 step, from recorded states): {m['collision_auc']:.3f} "
-              f"({m['collision_positives']} crashes in {m['collision_samples']} steps).", "",
+    def auc_text(key: str) -> str:  # the reports written before the intervals have none
+        return f"{m[key]:.3f}" + (f" [{m[key + '_low']:.3f}, {m[key + '_high']:.3f}]" if key + "_low" in m else "")
+
+    lines += ["", f"Collision AUC (1 step, from recorded states): {auc_text('collision_auc')} the head's"
+              + (f", {auc_text('collision_auc_overlap')} with the geometric overlap term as GNN-MPC reads it"
+                 if cfg.get("overlap") and "collision_auc_overlap" in m else "")
+              + f" ({m['collision_positives']} crashes in {m['collision_samples']} steps"
+              + (f" of {m['collision_episodes']} episodes; bootstrap 95% intervals over the episodes"
+                 if "collision_episodes" in m else "") + ").", "",
               "## Policies", "",
               "dqn-N, ppo-N: SB3 DQN / PPO (MlpPolicy, highway-env's own hyperparameters for highway-fast-v0's "
               "meta-actions on every scene, and its normalized observation) trained for N environment steps; "

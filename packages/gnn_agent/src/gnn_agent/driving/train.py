@@ -23,9 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..training.metrics import auc
+from ..training.metrics import auc, auc_interval
 from .adapter import DEFAULT_INTENT, kinematic_parameters, scene
 from .data import Windows, kinematics_rows
+from .mpc import overlap_probability
 from .model import (
     FRAME,
     INTENT,
@@ -206,7 +207,11 @@ def train(windows: Windows, cfg: TrainConfig | None = None, log: Callable[[str],
 
 @torch.no_grad()
 def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
-    """Position errors (m) of the GNN and of constant velocity after each k, and the collision AUC."""
+    """Position errors (m) of the GNN and of constant velocity after each k, and the collision AUC of the
+    first step: the head's (``collision_auc``) and, as the planner reads it with the overlap term, the head's
+    joined with :func:`~gnn_agent.driving.mpc.overlap_probability` of the predicted rows
+    (``collision_auc_overlap``), each with a bootstrap 95% interval over the test recording's episodes
+    (``_low``, ``_high``; absent without a crash or without a step that is not one)."""
     check_recording(net.config, windows)
     b = to_batch(windows, net.config.actions, net.config.continuous)
     kmax = min(max(ks), windows.actions.shape[1])
@@ -230,12 +235,22 @@ def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) ->
                 out[f"{who}_{k}step_{name}_m"] = float(e[mm].mean())
             out[f"{who}_{k}step_ratio"] = out[f"{who}_{k}step_gnn_m"] / max(out[f"{who}_{k}step_cv_m"], 1e-9)
         out[f"{k}step_windows"] = int(m[:, 1:].any(-1).sum())
-    first = b.valid[:, 0]
-    p1 = collision_probability(log_no[:, 0])[first].numpy()
-    y1 = b.crash[first, 0].numpy()
-    out["collision_auc"] = auc(p1, y1)
+    first = b.valid[:, 0].numpy()
+    head = collision_probability(log_no[:, 0]).numpy()
+    # the planner's crash probability with the geometric term (driving.mpc, --overlap): the head's joined by
+    # noisy-or with the overlap of the predicted boxes, read from the predicted rows made ego-relative
+    nxt = pred[:, 0].double().numpy()
+    rows = np.concatenate([b.mask[:, 0, :, None].numpy(), nxt[..., :4] - nxt[:, :1, :4], nxt[..., 4:6]], axis=-1)
+    with_overlap = 1.0 - (1.0 - head) * (1.0 - overlap_probability(rows, net.config.dt))
+    y1 = b.crash[:, 0].numpy()[first]
+    episode = np.cumsum(np.r_[True, windows.step[1:] <= windows.step[:-1]])[first]  # a new one where step restarts
+    for name, p in (("collision_auc", head), ("collision_auc_overlap", with_overlap)):
+        out[name] = auc(p[first], y1)
+        if 0 < y1.sum() < len(y1):
+            out[f"{name}_low"], out[f"{name}_high"] = auc_interval(p[first], y1, episode)
     out["collision_positives"] = int(y1.sum())
     out["collision_samples"] = int(len(y1))
+    out["collision_episodes"] = int(len(np.unique(episode)))
     return out
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from billiards_env import BilliardsConfig
+from billiards_env.stats import CONFIDENCE, percentile_bootstrap
 
 from ..models.gnn import InteractionNetwork, contact_bce, contact_probability, free_flight
 from .data import Windows
@@ -13,23 +14,40 @@ from .data import Windows
 ROLLOUT_KS = (1, 5, 10, 20)
 
 
-def auc(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Area under the ROC curve (Mann-Whitney U with tied ranks averaged)."""
+def auc(scores: np.ndarray, labels: np.ndarray, weights: np.ndarray | None = None) -> float | np.ndarray:
+    """Area under the ROC curve: the Mann-Whitney U with tied scores counted half, nan without a
+    positive or a negative. ``weights`` (n,) or (k, n), each sample's multiplicity, give the AUC of
+    the weighted samples ((k,) values: :func:`auc_interval`'s bootstrap resamples)."""
     scores, labels = np.asarray(scores, float).ravel(), np.asarray(labels).ravel() > 0.5
-    pos, neg = labels.sum(), (~labels).sum()
-    if pos == 0 or neg == 0:
-        return float("nan")
-    order = np.argsort(scores, kind="mergesort")
-    ranks = np.empty(len(scores))
-    sorted_scores = scores[order]
-    i = 0
-    while i < len(scores):  # average the ranks of ties
-        j = i
-        while j + 1 < len(scores) and sorted_scores[j + 1] == sorted_scores[i]:
-            j += 1
-        ranks[order[i : j + 1]] = (i + j) / 2 + 1
-        i = j + 1
-    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+    w = np.ones((1, len(scores))) if weights is None else np.atleast_2d(np.asarray(weights, float))
+    _, level = np.unique(scores, return_inverse=True)  # tied scores share a level
+    levels = level.max(initial=-1) + 1
+    at = (level + levels * np.arange(len(w))[:, None]).ravel()  # (k, n) -> bins of (k, levels)
+
+    def per_level(x: np.ndarray) -> np.ndarray:
+        return np.bincount(at, weights=x.ravel(), minlength=len(w) * levels).reshape(len(w), levels)
+
+    pos, neg = per_level(w * labels), per_level(w * ~labels)  # the weight at each score level
+    below = np.cumsum(neg, axis=1) - neg
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (pos * (below + 0.5 * neg)).sum(1) / (pos.sum(1) * neg.sum(1))
+    a = np.where((pos.sum(1) > 0) & (neg.sum(1) > 0), a, np.nan)
+    return float(a[0]) if weights is None or np.ndim(weights) == 1 else a
+
+
+def auc_interval(scores: np.ndarray, labels: np.ndarray, groups: np.ndarray, confidence: float = CONFIDENCE,
+                 resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of :func:`auc` over independent ``groups`` (n,) (e.g. the
+    episode of each window: the windows of one episode share its traffic), resampled whole;
+    resamples without a positive or a negative are left out."""
+    _, group = np.unique(np.asarray(groups).ravel(), return_inverse=True)
+    n_groups = group.max(initial=-1) + 1
+
+    def statistic(idx: np.ndarray) -> np.ndarray:  # idx (k, groups) -> (k,)
+        counts = np.stack([np.bincount(row, minlength=n_groups) for row in idx])
+        return auc(scores, labels, counts[:, group])
+
+    return percentile_bootstrap(statistic, n_groups, confidence, resamples, seed)
 
 
 def constant_velocity(s0: torch.Tensor, horizon: int, config: BilliardsConfig) -> torch.Tensor:
