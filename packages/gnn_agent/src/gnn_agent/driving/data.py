@@ -230,7 +230,10 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
            progress: Callable[[int], None] | None = None, intent: bool = DEFAULT_INTENT,
            pair: bool = False) -> Windows:
     """Run seeded episodes (seeds seed, seed + 1, ...) until ``transitions`` windows are
-    recorded; one window per step and ego. ``policy(rows, rng) -> action`` overrides the data policy;
+    recorded; one window per step and ego. ``policy`` overrides the data policy with a driver as
+    :func:`~gnn_agent.driving.mpc.run_episode` takes one, ``policy(rows) -> action`` and
+    ``policy.reset(seed)`` at each episode's start (e.g. an :class:`~gnn_agent.driving.mpc.MPCDriver`:
+    the planner's own trajectories, as DAgger collects them; ``meta["policy"]`` names its class);
     ``intent``: rows with the intent columns (module docstring). ``pair`` (the intersection only):
     the episodes are intersection-multi-agent-v0's (:mod:`~gnn_agent.driving.multi`), each of its two
     controlled cars driven by a data policy of its own, and every step gives a window for each car,
@@ -238,6 +241,8 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     approach, which intersection-v0 never has."""
     s = scene(name)
     env_id = s.env_id
+    if pair and policy is not None:
+        raise ValueError("a pair recording drives both cars with the data policy: pass no policy with pair=True")
     if pair:
         from . import multi
 
@@ -252,6 +257,8 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     done_steps, episode = 0, 0
     while done_steps < transitions:
         env.reset(seed=seed + episode)
+        if policy is not None:
+            policy.reset(seed + episode)
         episode += 1
         u = env.unwrapped
         egos = list(u.controlled_vehicles) if pair else [u.vehicle]
@@ -267,7 +274,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
             for e, ego in enumerate(egos):
                 rows, vehicles = road_rows(env, s.nodes, vehicle=ego, intent=intent)
                 tracked[e].append(vehicles)
-                a = acts[e](len(actions[e]), last[e], rows) if policy is None else policy(rows, rng)
+                a = acts[e](len(actions[e]), last[e], rows) if policy is None else policy(rows)
                 now.append(np.asarray(a, dtype=np.float64) if s.continuous else int(a))
             _, _, terminated, truncated, _ = env.step(tuple(now) if pair else now[0])
             for e, ego in enumerate(egos):  # the episode ends at a crash, so a car crashed is one that did now
@@ -286,7 +293,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     default = policy_name(s)
     meta = {"scene": s.name, "env_id": env_id, "nodes": s.nodes, "actions": s.actions,
             "seed": seed, "episodes": episode, "transitions": done_steps, "horizon": horizon, "policy": default
-            if policy is None else getattr(policy, "__name__", "custom"), "format": FORMAT}
+            if policy is None else type(policy).__name__, "format": FORMAT}
     if intent:  # only where on: the files without it keep their meta
         meta["intent"] = True
     if pair:

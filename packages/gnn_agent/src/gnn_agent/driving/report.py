@@ -33,13 +33,16 @@ from ..planning import CEMConfig
 from ..storage import atomic_write, save_figure, sha256_file, write_gif, write_json
 from . import baselines, data, multi, train
 from .adapter import DEFAULT_INTENT, SCENES, scene
-from .model import load_model, save_model
+from .model import DrivingWorldModel, load_model, save_model
 from .mpc import ARRIVAL_RULE, ConstantDriver, Episode, MPCDriver, RandomDriver, reserve_heap, run_episode, summarize
 from .oracle import OracleDriver
 
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
 EVAL_SEED = 10_000
 TEST_SEED = 100_000
+#: round r of ``--planner-transitions`` plays episodes seeded PLANNER_SEED + 1000 seed + 2000 (r - 1) + i (apart from the
+#: rest and from the validation seeds of benchmarks/driving_tuning.py, 20000..)
+PLANNER_SEED = 40_000
 #: the report folder of a scene when none is named
 DEFAULT_OUT = "reports/driving/{scene}"
 
@@ -112,6 +115,12 @@ class Settings:
     pair_transitions: int = option(0, f"training windows recorded in {multi.ENV_ID} (each controlled car's rows around "
                                    "itself; its second car comes from the west, an approach intersection-v0 never "
                                    "drives) and added to the GNN's training data (intersection only)", nonnegative_int)
+    planner_transitions: int = option(0, "training windows recorded with GNN-MPC itself driving (the report's planner "
+                                      "on a GNN trained on the data policy's windows), added to them, and the GNN "
+                                      "trained again on both: DAgger's first round, which shows the collision head the "
+                                      "planner's own trajectories (docs/driving.md section 3.4)", nonnegative_int)
+    planner_rounds: int = option(1, "rounds of --planner-transitions, each driven by the model of the round before "
+                                 "and adding as many windows", positive_int)
     oracle_depth: int = option(3, "steps each candidate of the oracle (MPC on copies of the true simulator) "
                                "plays", positive_int)
     intent: bool = option(DEFAULT_INTENT, "record and plan with highway-env's observe_intentions (each vehicle's direction to "
@@ -202,6 +211,8 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         raise ValueError(f"--pair-transitions records {multi.ENV_ID}: it is for --scene {multi.SCENE}, not {s.name}")
     if cfg.pair_joint and cfg.arrival_reward:
         raise ValueError("--pair-joint plans without an arrival reward: pass --arrival-reward 0 or drop --pair-joint")
+    if cfg.planner_rounds > 1 and not cfg.planner_transitions:
+        raise ValueError(f"--planner-rounds {cfg.planner_rounds} are rounds of --planner-transitions: pass N > 0 too")
     if cfg.unroll > data.HORIZON:
         raise ValueError(f"--unroll {cfg.unroll}: the recorded windows have {data.HORIZON} steps; pass at most that")
     if cfg.arrival_reward and s.base != "intersection":
@@ -260,25 +271,50 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
     tcfg = train.TrainConfig(steps=cfg.train_steps, seed=cfg.seed, intent=cfg.intent, hidden=cfg.hidden,
                              unroll=cfg.unroll, max_seconds=cfg.train_seconds)
     train_key = {k: v for k, v in asdict(tcfg).items() if k != "intent" or v}
-    model = _stage(
-        out / "model.safetensors", {"scene": s.name, "train": train_key, "transitions": cfg.transitions,
-                                    "seed": cfg.seed, **({"pair_transitions": cfg.pair_transitions}
-                                                         if cfg.pair_transitions else {}),
-                                    **({"ego_kinematics": True} if s.ego_kinematics else {})},
-        lambda: train.train(train_w, tcfg, log=log), lambda p: load_model(p).net,
-        lambda net, p: save_model(net, p), note("train"))
+    model_key = {"scene": s.name, "train": train_key, "transitions": cfg.transitions, "seed": cfg.seed,
+                 **({"pair_transitions": cfg.pair_transitions} if cfg.pair_transitions else {}),
+                 **({"ego_kinematics": True} if s.ego_kinematics else {})}
+    cem = CEMConfig(horizon=cfg.horizon, population=cfg.population, elites=8, iterations=cfg.iterations)
+    # the planner's settings, in the keys of what GNN-MPC makes; the optional cost terms only where on, so that the
+    # episodes of the default cost keep their keys
+    planner_key = {"cem": asdict(cem), "crash_cost": cfg.crash_cost,
+                   **{k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward", "overlap") if getattr(cfg, k)}}
+
+    def trained(path: Path, key: dict, windows, name: str):
+        return _stage(path, key, lambda: train.train(windows, tcfg, log=log), lambda p: load_model(p).net,
+                      lambda net, p: save_model(net, p), note(name))
+
+    if not cfg.planner_transitions:
+        model = trained(out / "model.safetensors", model_key, train_w, "train")
+    else:  # DAgger: each round the planner drives on the last model, and a model is trained on every window so far
+        model_path = out / "model-data.safetensors"
+        model = trained(model_path, model_key, train_w, "train_data")
+        windows_made = []
+        for r in range(1, cfg.planner_rounds + 1):
+            seed_r = PLANNER_SEED + 1000 * cfg.seed + 2000 * (r - 1)
+            path = out / f"{s.name}{tag}-planner-train{'' if r == 1 else f'-{r}'}.npz"
+            driver = _driver("gnn-mpc", s, DrivingWorldModel(model), cem, cfg)
+            planner_w = _stage(
+                path, {"transitions": cfg.planner_transitions, "seed": seed_r, "format": data.FORMAT, **on,
+                       "planner": planner_key, "model": sha256_file(model_path)},
+                lambda sd=seed_r, d=driver: data.record(s.name, cfg.planner_transitions, seed=sd, intent=cfg.intent,
+                                                        policy=d),
+                data.load, data.save, note(f"record_planner_train_{r}"))
+            log(f"{s.name}: round {r}, {len(planner_w)} windows driven by GNN-MPC "
+                f"({int(planner_w.crash[:, 0].sum())} crashes)")
+            train_w = data.concatenate([train_w, planner_w])
+            windows_made.append(sha256_file(path))
+            model_path = out / ("model.safetensors" if r == cfg.planner_rounds else f"model-round{r}.safetensors")
+            model = trained(model_path, {**model_key, "planner_transitions": cfg.planner_transitions,
+                                         "planner_windows": windows_made}, train_w,
+                            "train" if r == cfg.planner_rounds else f"train_round{r}")
     metrics = train.evaluate(model, test_w)
     log("world model: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                                     for k, v in metrics.items()))
-    from .model import DrivingWorldModel
-
     world = DrivingWorldModel(model)
-    cem = CEMConfig(horizon=cfg.horizon, population=cfg.population, elites=8, iterations=cfg.iterations)
     rows, gif = [], None
     # what GNN-MPC's episodes depend on: the planner's settings and the model file
-    mpc_key = {"cem": asdict(cem), "crash_cost": cfg.crash_cost, "model": sha256_file(out / "model.safetensors")}
-    # the optional cost terms only where on, so that the episodes of the default cost keep their keys
-    mpc_key.update({k: getattr(cfg, k) for k in ("progress_reward", "arrival_reward", "overlap") if getattr(cfg, k)})
+    mpc_key = {**planner_key, "model": sha256_file(out / "model.safetensors")}
     for method in cfg.method_list():
         key = episode_key(s, cfg.episodes)
         env = None
@@ -380,6 +416,11 @@ def _markdown(result: dict, gif: bool) -> str:
                 "idle: the zero action" if continuous else "sticky random actions")
              + (f"; and {cfg['pair_transitions']} windows of the two controlled cars of intersection-multi-agent-v0, "
                 "each around itself" if cfg.get("pair_transitions") else "")
+             + (f"; and {cfg['planner_transitions']} windows driven by GNN-MPC with the planner below on a GNN trained "
+                "on the data policy's alone, the GNN trained again on both"
+                + (f", {cfg['planner_rounds']} such rounds of DAgger, each driven by the last round's GNN"
+                   if cfg.get("planner_rounds", 1) > 1 else " (DAgger's first round)")
+                if cfg.get("planner_transitions") else "")
              + f"), {_steps(result)} GNN training steps (hidden {cfg['hidden']}, loss unrolled over "
              f"{cfg['unroll']}); {cfg['episodes']} seeded episodes per method (seeds {EVAL_SEED}..). Machine: "
              f"{result['machine']}; {result['seconds']:.0f} s in all"

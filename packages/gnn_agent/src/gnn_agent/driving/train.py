@@ -26,7 +26,6 @@ import torch
 from ..training.metrics import auc, auc_interval
 from .adapter import DEFAULT_INTENT, kinematic_parameters, scene
 from .data import Windows, kinematics_rows
-from .mpc import overlap_probability
 from .model import (
     FRAME,
     INTENT,
@@ -40,6 +39,7 @@ from .model import (
     prior_frame,
     rows_to_frame,
 )
+from .mpc import overlap_probability
 
 #: the loss weights of the frame's features: the headings' residuals (lane changes that other
 #: vehicles start on their own) are the least predictable and matter least to a planner
