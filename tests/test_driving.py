@@ -198,16 +198,28 @@ def test_the_gnn_trains_and_beats_constant_velocity(tiny, tmp_path):
     assert m["ego_1step_ratio"] < 0.95 and m["ego_5step_ratio"] < 0.95, m
     assert m["collision_auc"] > 0.9, m
     torch.manual_seed(0)  # the untrained net's weights, whatever ran before
-    untrained = train.evaluate(VehicleGNN(net.config), tiny)
+    blank = VehicleGNN(net.config)
+    untrained = train.evaluate(blank, tiny)
     assert untrained["collision_auc"] < 0.8 and untrained["ego_1step_ratio"] > 1, untrained
     # the intervals over the recording's episodes hold their AUC; the planner's reading with the overlap term
     # sees the predicted boxes, which an untrained head does not
     for r in (m, untrained):
         for key in ("collision_auc", "collision_auc_overlap"):
             assert r[f"{key}_low"] <= r[key] <= r[f"{key}_high"], r
-        assert r["collision_episodes"] == 1 + np.sum(np.diff(tiny.step) <= 0) and r["collision_positives"] > 5
+        assert r["collision_episodes"] == tiny.meta["episodes"] and r["collision_positives"] > 5
     assert untrained["collision_auc_overlap"] > untrained["collision_auc"] + 0.1, untrained  # 0.14 to 0.24, 6 seeds
     assert untrained["collision_auc_high"] - untrained["collision_auc_low"] > 0.1  # 23 episodes: a wide interval
+    one = train.evaluate(net, tiny.subset(np.arange(np.flatnonzero(tiny.step == 0)[1])))  # the first episode alone
+    assert one["collision_episodes"] == 1 and "collision_auc_low" not in one  # no interval from one episode
+    # the AUC with the overlap term is the planner's: its rollout's first step, joined as its cost joins them
+    from gnn_agent.training.metrics import auc
+
+    first = tiny.valid[:, 0]
+    states = with_previous(data.kinematics_rows(tiny.rows[first, 0]), data.kinematics_rows(tiny.prev[first]))
+    for model, r in ((net, m), (blank, untrained)):  # the untrained net's is far from 1, so the check has teeth
+        rows, p = DrivingWorldModel(model).rollout(states, np.eye(5)[tiny.actions[first, :1]])
+        planner = auc(mpc.with_overlap(p[:, 0], rows[:, 0, :, :7], net.config.dt), tiny.crash[first, 0])
+        assert r["collision_auc_overlap"] == pytest.approx(planner, abs=1e-6)
     save_model(net, tmp_path / "m.safetensors")
     model = load_model(tmp_path / "m.safetensors")
     states = data.kinematics_rows(tiny.rows[:3, 0])

@@ -111,14 +111,15 @@ def test_summary_interval_is_at_least_the_exact_one_on_the_count():
         stats.summary_interval(0.1, 0.01, 0, 100)
 
 
-def test_percentile_bootstrap_leaves_out_resamples_where_the_statistic_is_undefined():
+def test_percentile_bootstrap_leaves_out_resamples_where_the_statistic_is_undefined_if_asked():
     x = np.array([0.0, 0.0, 1.0, 3.0])
 
     def mean_unless_zero(idx):  # undefined on the resamples of zeros only
         m = x[idx].mean(axis=1)
         return np.where(m > 0, m, np.nan)
 
-    lo, hi = stats.percentile_bootstrap(mean_unless_zero, len(x), resamples=4000)
+    lo, hi = stats.percentile_bootstrap(mean_unless_zero, len(x), resamples=4000, skip_nan=True)
     assert 0 < lo < x.mean() < hi <= 3.0
+    assert np.isnan(stats.percentile_bootstrap(mean_unless_zero, len(x), resamples=4000)).all()  # opt-in only
     with pytest.raises(ValueError, match="undefined"):
-        stats.percentile_bootstrap(lambda idx: np.full(len(idx), np.nan), 3, resamples=10)
+        stats.percentile_bootstrap(lambda idx: np.full(len(idx), np.nan), 3, resamples=10, skip_nan=True)

@@ -91,10 +91,11 @@ def bootstrap_mean_interval(values: Sequence[float], confidence: float = CONFIDE
 
 
 def percentile_bootstrap(statistic, n: int, confidence: float = CONFIDENCE, resamples: int = RESAMPLES,
-                         seed: int = 0) -> tuple[float, float]:
+                         seed: int = 0, skip_nan: bool = False) -> tuple[float, float]:
     """The ``confidence`` percentile interval of ``statistic(idx)`` over seeded resamples ``idx``
-    (k, n) of n independent units with replacement, drawn in chunks that bound the memory at 1000 x n.
-    ``statistic`` returns one value per resample (k,); resamples where it is undefined (nan) are left out."""
+    (k, n) of n independent units with replacement, drawn in chunks of 1000 resamples.
+    ``statistic`` returns one value per resample (k,); with ``skip_nan`` the resamples where it is
+    undefined (nan) are left out (else a nan makes the interval nan)."""
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     rng = np.random.default_rng(seed)
@@ -103,6 +104,9 @@ def percentile_bootstrap(statistic, n: int, confidence: float = CONFIDENCE, resa
         stop = min(start + 1000, resamples)
         values[start:stop] = statistic(rng.integers(0, n, (stop - start, n)))
     half = (1.0 - confidence) / 2
+    if not skip_nan:
+        lo, hi = np.quantile(values, [half, 1.0 - half])
+        return float(lo), float(hi)
     if np.isnan(values).all():
         raise ValueError("the statistic is undefined (nan) on every resample")
     lo, hi = np.nanquantile(values, [half, 1.0 - half])

@@ -233,7 +233,10 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
     recorded; one window per step and ego. ``policy`` overrides the data policy with a driver as
     :func:`~gnn_agent.driving.mpc.run_episode` takes one, ``policy(rows) -> action`` and
     ``policy.reset(seed)`` at each episode's start (e.g. an :class:`~gnn_agent.driving.mpc.MPCDriver`:
-    the planner's own trajectories, as DAgger collects them; ``meta["policy"]`` names its class);
+    the planner's own trajectories, as DAgger collects them; ``meta["policy"]`` names its class). It
+    reads the rows the window records, as the data policies do, which can differ from the env's
+    observation that run_episode hands a driver (mostly a vehicle spawned after that observation
+    was taken, which it shows one step later);
     ``intent``: rows with the intent columns (module docstring). ``pair`` (the intersection only):
     the episodes are intersection-multi-agent-v0's (:mod:`~gnn_agent.driving.multi`), each of its two
     controlled cars driven by a data policy of its own, and every step gives a window for each car,
@@ -262,7 +265,7 @@ def record(name: str, transitions: int, seed: int = 0, horizon: int = HORIZON, p
         episode += 1
         u = env.unwrapped
         egos = list(u.controlled_vehicles) if pair else [u.vehicle]
-        acts = [data_policy(s, rng) for _ in egos]
+        acts = [data_policy(s, rng) for _ in egos] if policy is None else []
         snaps: list[dict] = []
         tracked: list[list] = [[] for _ in egos]
         actions: list[list] = [[] for _ in egos]

@@ -199,9 +199,15 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
         return cost
 
     def cost_with_overlap(states: np.ndarray, p: np.ndarray) -> np.ndarray:
-        return cost(states, 1.0 - (1.0 - np.clip(p, 0.0, 1.0)) * (1.0 - overlap_probability(states, dt)))
+        return cost(states, with_overlap(p, states, dt))
 
     return cost_with_overlap
+
+
+def with_overlap(p: np.ndarray, states: np.ndarray, dt: float = 1.0) -> np.ndarray:
+    """The crash probability ``p`` (...) of the collision head joined by noisy-or with
+    :func:`overlap_probability` of the predicted ``states`` (..., n, w): the planner's with ``overlap``."""
+    return 1.0 - (1.0 - np.clip(p, 0.0, 1.0)) * (1.0 - overlap_probability(states, dt))
 
 
 #: times within a step (fractions of it, back from its end) at which :func:`overlap_probability` tests the boxes

@@ -39,7 +39,7 @@ import numpy as np
 from ..extras import require
 from ..planning import ActionSpec, CEMConfig, CEMPlanner
 from .adapter import DEFAULT_INTENT, absolute_rows, kinematics_config, scene
-from .mpc import MPCDriver, driving_cost, mean_ci, overlap_probability, wilson
+from .mpc import MPCDriver, driving_cost, mean_ci, wilson, with_overlap
 
 ENV_ID = "intersection-multi-agent-v0"
 #: the single-agent scene whose GNN, actions and cost the cars use
@@ -165,9 +165,8 @@ class JointDriver:
         dt = self.views[0].dt
 
         def pair_cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
-            p = np.clip(p, 0.0, 1.0)
-            if overlap:  # each car's own overlap term joins its crash probability, before "either car"
-                p = 1.0 - (1.0 - p) * (1.0 - overlap_probability(states, dt))
+            # each car's own overlap term joins its crash probability, before "either car"
+            p = with_overlap(p, states, dt) if overlap else np.clip(p, 0.0, 1.0)
             either = 1.0 - np.prod(1.0 - p, axis=1)  # (B, H): either car crashes
             return np.mean([car_cost(states[:, i], either) for i in range(self.cars)], axis=0)
 

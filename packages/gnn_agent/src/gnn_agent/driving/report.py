@@ -40,8 +40,9 @@ from .oracle import OracleDriver
 #: evaluation episodes are seeded EVAL_SEED + i, apart from every recording seed
 EVAL_SEED = 10_000
 TEST_SEED = 100_000
-#: round r of ``--planner-transitions`` plays episodes seeded PLANNER_SEED + 1000 seed + 2000 (r - 1) + i (apart from the
-#: rest and from the validation seeds of benchmarks/driving_tuning.py, 20000..)
+#: round r of ``--planner-transitions`` plays episodes seeded PLANNER_SEED + 1000 seed + 2000 (r - 1) + i: apart from the
+#: rest and from the validation seeds of benchmarks/driving_tuning.py (20000..) while a round plays under 2000 episodes
+#: and 1000 seed + 2000 rounds stays under 60000
 PLANNER_SEED = 40_000
 #: the report folder of a scene when none is named
 DEFAULT_OUT = "reports/driving/{scene}"
@@ -117,7 +118,7 @@ class Settings:
                                    "drives) and added to the GNN's training data (intersection only)", nonnegative_int)
     planner_transitions: int = option(0, "training windows recorded with GNN-MPC itself driving (the report's planner "
                                       "on a GNN trained on the data policy's windows), added to them, and the GNN "
-                                      "trained again on both: DAgger's first round, which shows the collision head the "
+                                      "trained again on both: a round of DAgger, which shows the collision head the "
                                       "planner's own trajectories (docs/driving.md section 3.4)", nonnegative_int)
     planner_rounds: int = option(1, "rounds of --planner-transitions, each driven by the model of the round before "
                                  "and adding as many windows", positive_int)
@@ -293,12 +294,11 @@ def run(settings: Settings, out: str | os.PathLike, log=print, data_dir: str | o
         for r in range(1, cfg.planner_rounds + 1):
             seed_r = PLANNER_SEED + 1000 * cfg.seed + 2000 * (r - 1)
             path = out / f"{s.name}{tag}-planner-train{'' if r == 1 else f'-{r}'}.npz"
-            driver = _driver("gnn-mpc", s, DrivingWorldModel(model), cem, cfg)
-            planner_w = _stage(
+            planner_w = _stage(  # (_stage calls the lambda at once, so the loop's variables are this round's)
                 path, {"transitions": cfg.planner_transitions, "seed": seed_r, "format": data.FORMAT, **on,
                        "planner": planner_key, "model": sha256_file(model_path)},
-                lambda sd=seed_r, d=driver: data.record(s.name, cfg.planner_transitions, seed=sd, intent=cfg.intent,
-                                                        policy=d),
+                lambda: data.record(s.name, cfg.planner_transitions, seed=seed_r, intent=cfg.intent,  # noqa: B023
+                                    policy=_driver("gnn-mpc", s, DrivingWorldModel(model), cem, cfg)),  # noqa: B023
                 data.load, data.save, note(f"record_planner_train_{r}"))
             log(f"{s.name}: round {r}, {len(planner_w)} windows driven by GNN-MPC "
                 f"({int(planner_w.crash[:, 0].sum())} crashes)")

@@ -10,7 +10,8 @@ the episode ends there).
 
 Figures (:func:`evaluate`): the mean position error (metres) of the other vehicles
 and of the ego after 1 and 5 steps against the constant-velocity baseline, and the
-collision AUC of the 1-step prediction from recorded states.
+collision AUC of the 1-step prediction from recorded states, the head's and with the
+overlap term, each with a bootstrap interval over the recording's episodes.
 """
 
 from __future__ import annotations
@@ -36,10 +37,11 @@ from .model import (
     collision_bce,
     collision_probability,
     constant_velocity,
+    frame_to_rows,
     prior_frame,
     rows_to_frame,
 )
-from .mpc import overlap_probability
+from .mpc import with_overlap
 
 #: the loss weights of the frame's features: the headings' residuals (lane changes that other
 #: vehicles start on their own) are the least predictable and matter least to a planner
@@ -211,7 +213,7 @@ def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) ->
     first step: the head's (``collision_auc``) and, as the planner reads it with the overlap term, the head's
     joined with :func:`~gnn_agent.driving.mpc.overlap_probability` of the predicted rows
     (``collision_auc_overlap``), each with a bootstrap 95% interval over the test recording's episodes
-    (``_low``, ``_high``; absent without a crash or without a step that is not one)."""
+    (``_low``, ``_high``; only where two episodes or more have a crash and two a step without one)."""
     check_recording(net.config, windows)
     b = to_batch(windows, net.config.actions, net.config.continuous)
     kmax = min(max(ks), windows.actions.shape[1])
@@ -237,16 +239,18 @@ def evaluate(net: VehicleGNN, windows: Windows, ks: tuple[int, ...] = (1, 5)) ->
         out[f"{k}step_windows"] = int(m[:, 1:].any(-1).sum())
     first = b.valid[:, 0].numpy()
     head = collision_probability(log_no[:, 0]).numpy()
-    # the planner's crash probability with the geometric term (driving.mpc, --overlap): the head's joined by
-    # noisy-or with the overlap of the predicted boxes, read from the predicted rows made ego-relative
-    nxt = pred[:, 0].double().numpy()
-    rows = np.concatenate([b.mask[:, 0, :, None].numpy(), nxt[..., :4] - nxt[:, :1, :4], nxt[..., 4:6]], axis=-1)
-    with_overlap = 1.0 - (1.0 - head) * (1.0 - overlap_probability(rows, net.config.dt))
+    # the planner's crash probability with the geometric term (driving.mpc, --overlap), on the predicted rows of the
+    # first state's vehicles
+    rows = frame_to_rows(pred[:, 0].double(), b.mask[:, 0], b.origin.double()).numpy()
+    joined = with_overlap(head, rows, net.config.dt)
     y1 = b.crash[:, 0].numpy()[first]
-    episode = np.cumsum(np.r_[True, windows.step[1:] <= windows.step[:-1]])[first]  # a new one where step restarts
-    for name, p in (("collision_auc", head), ("collision_auc_overlap", with_overlap)):
+    # a new episode where step restarts (a pair recording's two cars are two; docs/driving-log.md section 3.6)
+    episode = np.cumsum(np.r_[True, windows.step[1:] <= windows.step[:-1]])[first]
+    # an interval only where at least two episodes have a crash and two a step without one
+    spread = min(len(np.unique(episode[y1 > 0.5])), len(np.unique(episode[y1 < 0.5]))) >= 2
+    for name, p in (("collision_auc", head), ("collision_auc_overlap", joined)):
         out[name] = auc(p[first], y1)
-        if 0 < y1.sum() < len(y1):
+        if spread:
             out[f"{name}_low"], out[f"{name}_high"] = auc_interval(p[first], y1, episode)
     out["collision_positives"] = int(y1.sum())
     out["collision_samples"] = int(len(y1))

@@ -39,7 +39,8 @@ def auc_interval(scores: np.ndarray, labels: np.ndarray, groups: np.ndarray, con
                  resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap interval of :func:`auc` over independent ``groups`` (n,) (e.g. the
     episode of each window: the windows of one episode share its traffic), resampled whole;
-    resamples without a positive or a negative are left out."""
+    resamples without a positive or a negative are left out (the interval is then conditional on
+    drawing both: give it where two groups or more hold each). Memory: 1000 x n weights at a time."""
     _, group = np.unique(np.asarray(groups).ravel(), return_inverse=True)
     n_groups = group.max(initial=-1) + 1
 
@@ -47,7 +48,7 @@ def auc_interval(scores: np.ndarray, labels: np.ndarray, groups: np.ndarray, con
         counts = np.stack([np.bincount(row, minlength=n_groups) for row in idx])
         return auc(scores, labels, counts[:, group])
 
-    return percentile_bootstrap(statistic, n_groups, confidence, resamples, seed)
+    return percentile_bootstrap(statistic, n_groups, confidence, resamples, seed, skip_nan=True)
 
 
 def constant_velocity(s0: torch.Tensor, horizon: int, config: BilliardsConfig) -> torch.Tensor:
