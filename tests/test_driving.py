@@ -3,6 +3,7 @@
 The tests that need highway-env skip with the reason where the driving extra is absent;
 the dev group installs it, so they run in CI (small budgets: about half a minute)."""
 
+import functools
 import importlib.util
 import sys
 
@@ -1448,6 +1449,30 @@ def test_the_continuous_cost_is_the_highways_with_highway_envs_on_road_factor():
     # off the road only the continuous cost loses the reward; the discrete one is as it was measured
     assert (cost(states[1:], np.zeros((2, 1))) == 0).all() and (discrete(states[1:], np.zeros((2, 1))) < 0).all()
 
+
+@needs_highway
+def test_a_continuous_egos_progress_counts_only_forward_and_on_the_road():
+    # the same speed of 25 m/s: forward in the right lane, forward off the road, backwards in the lane,
+    # across the road; with the progress term only the first earns more than without it
+    states = np.zeros((4, 1, 2, 7))
+    states[..., 0, 0] = 1.0
+    states[:, 0, 0, 2] = [8.0, 12.0, 8.0, 8.0]
+    states[:, 0, 0, 3:5] = [[25.0, 0.0], [25.0, 0.0], [-25.0, 0.0], [0.0, 25.0]]
+    p = np.zeros((4, 1))
+    gain = (mpc.driving_cost("highway-continuous")(states, p)
+            - mpc.driving_cost("highway-continuous", progress_reward=1.0)(states, p))[:, 0]
+    np.testing.assert_allclose(gain, [25.0 / 30.0, 0.0, 0.0, 0.0])
+    # a meta-action ego follows its lane, so there the progress is its speed wherever the row puts it
+    gain = (mpc.driving_cost("highway")(states, p) - mpc.driving_cost("highway", progress_reward=1.0)(states, p))[:, 0]
+    np.testing.assert_allclose(gain, [25.0 / 30.0] * 4)
+    # at the intersection the route turns, so any direction counts, but only on the road: the south
+    # approach against the grass beside it, both at 4.5 m/s
+    states = np.zeros((2, 1, 2, 7))
+    states[..., 0, 0], states[..., 0, 4] = 1.0, -4.5
+    states[:, 0, 0, 1:3] = [[2.0, 30.0], [30.0, 30.0]]
+    p = np.zeros((2, 1))
+    cost = functools.partial(mpc.driving_cost, "intersection-continuous")
+    np.testing.assert_allclose((cost()(states, p) - cost(progress_reward=1.0)(states, p))[:, 0], [0.5, 0.0])
 
 @needs_highway
 def test_compare_runs_the_continuous_scene_and_refuses_what_it_cannot_run(tmp_path, monkeypatch, capsys):

@@ -15,7 +15,8 @@ ends (highway-env terminates at a crash). Two optional terms, off by default
 ``progress_reward`` adds to r_t the ego's progress along its route in the step as a
 fraction of a step at the scene's top speed (the ego follows its route, its
 meta-actions set only its speed, so the progress is its predicted speed times the
-step); ``arrival_reward`` (intersection) adds a bonus at
+step; a continuous ego's counts only on the road, and on the highway only forward);
+``arrival_reward`` (intersection) adds a bonus at
 the first predicted step in which the ego has arrived by highway-env's rule (on an
 exit lane, 25 m or more past its start), and counts nothing after it, as the
 episode ends there. ``overlap`` (off by default; on in the continuous intersection's
@@ -92,8 +93,15 @@ def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0),
     lane = np.clip(np.round(ego[..., 2] / 4.0), 0, lanes - 1) / max(lanes - 1, 1)
     reward = (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
     if on_road:
-        reward = reward * ((ego[..., 2] >= -2.0) & (ego[..., 2] <= 4.0 * (lanes - 1) + 2.0))
+        reward = reward * on_highway(states, lanes)
     return reward
+
+
+def on_highway(states: np.ndarray, lanes: int = 3) -> np.ndarray:
+    """Whether the ego of states ``(..., n, w)`` is within half a lane, 2 m, of one of the highway's lane
+    centres (y = 0, 4, ..., 4 (lanes - 1) m)."""
+    y = states[..., 0, 2]
+    return (y >= -2.0) & (y <= 4.0 * (lanes - 1) + 2.0)
 
 
 def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0), road: str | None = None) -> np.ndarray:
@@ -167,10 +175,18 @@ def arrived(states: np.ndarray, lanes: np.ndarray) -> np.ndarray:
     return inside.any(-1)
 
 
-def progress(states: np.ndarray, top_speed: float) -> np.ndarray:
-    """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``."""
+def progress(states: np.ndarray, top_speed: float, name: str | None = None) -> np.ndarray:
+    """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``: its speed.
+    With a continuous scene's ``name``, whose ego steers itself: on the highway only its forward speed
+    (vx, the road runs along x), and only on the scene's road (0 off it, as its reward), so that the
+    term cannot pay for speed off the road or across it (docs/driving-log.md section 3.8)."""
     ego = states[..., 0, :]
-    return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
+    s = None if name is None else scene(name)
+    if s is None or not s.continuous:
+        return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
+    if s.base == "highway":
+        return np.maximum(ego[..., 3], 0.0) / top_speed * on_highway(states)
+    return np.hypot(ego[..., 3], ego[..., 4]) / top_speed * on_road(states, s.name)
 
 
 def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0.0,
@@ -187,7 +203,7 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
         alive_before = np.concatenate([np.ones_like(p[:, :1]), np.cumprod(1 - p, axis=1)[:, :-1]], axis=1)
         r = reward(states)
         if progress_reward:
-            r = r + progress_reward * progress(states, top_speed)
+            r = r + progress_reward * progress(states, top_speed, s.name)
         if lanes is not None:
             now = arrived(states, lanes)
             before = np.concatenate([np.zeros_like(now[:, :1]), np.cumsum(now, axis=1)[:, :-1] > 0], axis=1)
