@@ -179,7 +179,8 @@ def progress(states: np.ndarray, top_speed: float, name: str | None = None) -> n
     """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``: its speed.
     With a continuous scene's ``name``, whose ego steers itself: on the highway only its forward speed
     (vx, the road runs along x), and only on the scene's road (0 off it, as its reward), so that the
-    term cannot pay for speed off the road or across it (docs/driving-log.md section 3.8)."""
+    term cannot pay for speed off the road, nor on the highway for speed backwards or across it
+    (docs/driving-log.md section 3.8)."""
     ego = states[..., 0, :]
     s = None if name is None else scene(name)
     if s is None or not s.continuous:
