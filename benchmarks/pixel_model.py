@@ -1,6 +1,7 @@
 """Figures of a pixel world model on held-out sequences (docs/pixels.md).
 
-    python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--windows 2000]
+    python benchmarks/pixel_model.py --model RUN --data DIR [--sequences 50] [--first 0] [--windows 2000]
+                                     [--against RUN2]
 
 Perception (the image model alone, tracked): aligned position error after the
 per-sequence matching on the first frames, identity-swap rate, velocity error, each
@@ -10,7 +11,9 @@ inferred states against the true states, beside the state GNN (the shipped model
 the action mode, or --state-model) rolled out from the true states of the same
 windows, with a 95% interval of the ratio (a bootstrap over the test sequences, whose windows
 overlap), and the 10-step frame MSE of the rendered rollouts beside the constant-velocity
-baseline's. True states are read for scoring only. A few windows carry most of
+baseline's. With --against, a second pixel model on the same windows (each from its own inferred
+start states) and the paired ratio of the two models' RMSE, with its interval. True states are read
+for scoring only. A few windows carry most of
 the squared error, so on 200 windows the 10-step ratio's interval spans about -0.2 / +0.3 to -0.3 / +0.6
 (docs/pixels.md).
 """
@@ -38,25 +41,30 @@ def main() -> None:
     ap.add_argument("--model", required=True, help="run directory of `gnn-agent train --model pixel`")
     ap.add_argument("--data", required=True, help="dataset directory (its test.npz) or a .npz")
     ap.add_argument("--sequences", type=int, default=50)
+    ap.add_argument("--first", type=int, default=0, help="index of the first test sequence scored")
     ap.add_argument("--windows", type=int, default=2000, help="10-step windows for the prediction figures")
     ap.add_argument("--state-model", help="state GNN checkpoint (default: the shipped one of the action mode)")
+    ap.add_argument("--against", help="a second pixel model: its rollouts on the same windows, paired with --model's")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     path = Path(args.data) / "test.npz" if Path(args.data).is_dir() else Path(args.data)
     ds = datasets.load(path)
     model = load_pixel_model(args.model)
-    k = min(args.sequences, ds.n_sequences)
+    if not 0 <= args.first < ds.n_sequences:
+        raise SystemExit(f"--first {args.first}: {path} has {ds.n_sequences} sequences")
+    k = min(args.sequences, ds.n_sequences - args.first)
+    use = slice(args.first, args.first + k)
+    images, actions, true = ds.images[use], ds.actions[use], ds.states[use]
     t0 = time.perf_counter()
-    inferred = model.infer(ds.images[:k], ds.actions[:k])
+    inferred = model.infer(images, actions)
     seconds = time.perf_counter() - t0
-    true = ds.states[:k]
     m = perception_metrics(inferred, true)
-    cnn = perception_metrics(estimate_states(track(encode_frames(model.encoder, ds.images[:k], refine=0)),
-                                             ds.actions[:k], ds.config, ball_contacts=model.ball_contacts), true)
+    cnn = perception_metrics(estimate_states(track(encode_frames(model.encoder, images, refine=0)),
+                                             actions, ds.config, ball_contacts=model.ball_contacts), true)
     fd = perception_metrics(finite_difference_states(inferred[..., :2]), true)
     colors = ds.metadata.get("ball_colors", "distinct")
-    print(f"{path} ({colors} colours), {k} sequences of {ds.length} frames, inference {seconds:.1f} s "
+    print(f"{path} ({colors} colours), {k} sequences ({args.first}..{args.first + k - 1}) of {ds.length} frames, inference {seconds:.1f} s "
           f"({model.encoder.config.refine_steps} refinement steps; the other balls' contacts "
           f"{'resolved' if model.ball_contacts else 'not resolved'})")
     print("| figure | value | without refinement (the CNN's positions) | target |\n|---|---|---|---|")
@@ -67,7 +75,7 @@ def main() -> None:
     print(f"| ... the plain finite difference of the positions instead | {fd['vel_err']:.4f} | | |")
     pos_true = true[..., :2]
     floor = np.linalg.norm(np.diff(pos_true, axis=1) - true[:, 1:, :, 2:], axis=-1).mean()
-    best = np.linalg.norm(estimate_states(pos_true, ds.actions[:k], ds.config, ball_contacts=model.ball_contacts)
+    best = np.linalg.norm(estimate_states(pos_true, actions, ds.config, ball_contacts=model.ball_contacts)
                           [:, 1:, :, 2:] - true[:, 1:, :, 2:], axis=-1).mean()
     print(f"| from the true positions: finite difference / the estimator, vs true velocity | "
           f"{floor:.4f} / {best:.4f} | | |")
@@ -77,10 +85,12 @@ def main() -> None:
     rng = np.random.default_rng(0)
     seq = rng.integers(0, k, args.windows)
     start = rng.integers(1, ds.length - h, args.windows)
-    perm = match_sequences(inferred[..., :2], true[..., :2])  # ball i is slot perm[i]
-    aligned = np.take_along_axis(inferred, perm[:, None, :, None], axis=2)
-    s0 = aligned[seq, start]
-    acts = np.stack([ds.actions[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)])
+    def aligned_starts(states):  # ball i is slot perm[i]; -> the windows' start states in the balls' order
+        perm = match_sequences(states[..., :2], true[..., :2])
+        return perm, np.take_along_axis(states, perm[:, None, :, None], axis=2)[seq, start]
+
+    perm, s0 = aligned_starts(inferred)
+    acts = np.stack([actions[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)])
     target = np.stack([true[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)])
     pred, _ = model.rollout(s0, acts)
     state_gnn = load_model(args.state_model) if args.state_model else load_pretrained(f"avoid-{ds.config.action_mode}")
@@ -111,7 +121,20 @@ def main() -> None:
         lo, hi = bootstrap_ratio_interval(per_seq[0][:, j - 1], per_seq[1][:, j - 1])
         print(f"| {j} | {rp[j - 1]:.4f} | {rs[j - 1]:.4f} | {rp[j - 1] / rs[j - 1]:.2f} [{np.sqrt(lo):.2f}, "
               f"{np.sqrt(hi):.2f}] | {rc[j - 1]:.4f} |")
-    frames = np.stack([ds.images[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)]).astype(np.float64) / 255
+    if args.against:
+        other = load_pixel_model(args.against)
+        pred_other, _ = other.rollout(aligned_starts(other.infer(images, actions))[1], acts)
+        sums = np.zeros((len(groups), h))
+        np.add.at(sums, group_of, squared(pred_other))
+        ro = rmse(pred_other)
+        print(f"\npaired with --against {args.against} on the same windows (RMSE ratio, model / against, "
+              "95% interval over the test sequences):")
+        print("| steps | model RMSE | against RMSE | ratio [95% interval] | against / state GNN |\n|---|---|---|---|---|")
+        for j in (1, 5, 10):
+            lo, hi = bootstrap_ratio_interval(per_seq[0][:, j - 1], sums[:, j - 1])
+            print(f"| {j} | {rp[j - 1]:.4f} | {ro[j - 1]:.4f} | {rp[j - 1] / ro[j - 1]:.3f} [{np.sqrt(lo):.3f}, "
+                  f"{np.sqrt(hi):.3f}] | {ro[j - 1] / rs[j - 1]:.2f} |")
+    frames = np.stack([images[i, s + 1 : s + 1 + h] for i, s in zip(seq, start)]).astype(np.float64) / 255
     # the rendered rollout, its slots back in the model's own order
     inv = np.argsort(perm[seq], axis=1)
     own = np.take_along_axis(pred, inv[:, None, :, None], axis=2)
