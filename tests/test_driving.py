@@ -1442,9 +1442,8 @@ def test_the_continuous_cost_is_the_highways_with_highway_envs_on_road_factor():
     states = np.zeros((3, 1, 2, 7))
     states[..., 0, 0], states[..., 0, 3] = 1.0, 25.0
     states[:, 0, 0, 2] = [8.0, 10.5, -2.5]  # the right lane; off the road right and left
-    r = mpc.highway_reward(states, on_road=True)
-    assert r[0, 0] == pytest.approx((1 + 0.4 * 0.5 + 0.1) / 1.5) and (r[1:] == 0).all()
     cost, discrete = mpc.driving_cost("highway-continuous"), mpc.driving_cost("highway")
+    assert cost(states[:1], np.zeros((1, 1)))[0, 0] == pytest.approx(-(1 + 0.4 * 0.5 + 0.1) / 1.5)
     np.testing.assert_array_equal(cost(states[:1], np.zeros((1, 1))), discrete(states[:1], np.zeros((1, 1))))
     # off the road only the continuous cost loses the reward; the discrete one is as it was measured
     assert (cost(states[1:], np.zeros((2, 1))) == 0).all() and (discrete(states[1:], np.zeros((2, 1))) < 0).all()

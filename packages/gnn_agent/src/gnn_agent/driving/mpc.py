@@ -15,7 +15,7 @@ ends (highway-env terminates at a crash). Two optional terms, off by default
 ``progress_reward`` adds to r_t the ego's progress along its route in the step as a
 fraction of a step at the scene's top speed (the ego follows its route, its
 meta-actions set only its speed, so the progress is its predicted speed times the
-step; a continuous ego's counts only on the road, and on the highway only forward);
+step; a continuous ego's on the highway only forward);
 ``arrival_reward`` (intersection) adds a bonus at
 the first predicted step in which the ego has arrived by highway-env's rule (on an
 exit lane, 25 m or more past its start), and counts nothing after it, as the
@@ -29,8 +29,8 @@ a copy of the env (docs/driving-log.md section 3.5). The planner is the package'
 (categorical over the meta-actions) through its cost-function interface; nothing
 in the planner is driving-specific. A continuous scene (``highway-continuous``,
 ``intersection-continuous``) plans Gaussian CEM over ``[acceleration, steering]`` in [-1, 1]
-with its base scene's cost, whose reward adds highway-env's on-road factor, which only a
-continuous ego can make 0 (docs/driving.md sections 3.3 and 3.4).
+with its base scene's cost, r_t (the reward and the progress term) times highway-env's on-road
+factor, which only a continuous ego can make 0 (docs/driving.md sections 3.3 and 3.4).
 """
 
 from __future__ import annotations
@@ -82,19 +82,14 @@ def _lmap01(x: np.ndarray, low: float, high: float) -> np.ndarray:
     return np.clip((x - low) / (high - low), 0.0, 1.0)
 
 
-def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0), on_road: bool = False) -> np.ndarray:
+def highway_reward(states: np.ndarray, lanes: int = 3, speed_range=(20.0, 30.0)) -> np.ndarray:
     """highway-env's normalized reward of a crash-free step from predicted rows (B, H, n, 7):
-    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``; with
-    ``on_road``, times whether the ego is on the road (highway-env's ``on_road_reward``: within half a
-    lane, 2 m, of a lane centre). Only a continuous ego can leave the road (a meta-action's controller
-    keeps it on a lane), so the discrete scene's cost leaves the factor out and stays as it was measured."""
+    (1 + 0.4 speed + 0.1 right lane) / 1.5 with the forward speed mapped from ``speed_range``. On a
+    continuous scene the cost multiplies it by whether the ego is on the road (:func:`driving_cost`)."""
     ego = states[..., 0, :]
     speed = _lmap01(ego[..., 3], *speed_range)  # forward speed: vx on the straight road
     lane = np.clip(np.round(ego[..., 2] / 4.0), 0, lanes - 1) / max(lanes - 1, 1)
-    reward = (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
-    if on_road:
-        reward = reward * on_highway(states, lanes)
-    return reward
+    return (1.0 + 0.4 * speed + 0.1 * lane) / 1.5
 
 
 def on_highway(states: np.ndarray, lanes: int = 3) -> np.ndarray:
@@ -104,15 +99,11 @@ def on_highway(states: np.ndarray, lanes: int = 3) -> np.ndarray:
     return (y >= -2.0) & (y <= 4.0 * (lanes - 1) + 2.0)
 
 
-def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0), road: str | None = None) -> np.ndarray:
-    """intersection-v0's reward of a crash-free step before arrival: the speed term; with ``road`` (a
-    scene's name), times whether the ego is on that scene's road (:func:`on_road`: only a continuous
-    ego can leave it, as on the highway)."""
+def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
+    """intersection-v0's reward of a crash-free step before arrival: the speed term (on a continuous
+    scene times whether the ego is on the road, as on the highway)."""
     ego = states[..., 0, :]
-    reward = _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
-    if road is not None:
-        reward = reward * on_road(states, road)
-    return reward
+    return _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
 
 
 @functools.cache
@@ -136,10 +127,9 @@ def on_road(states: np.ndarray, name: str) -> np.ndarray:
     return inside.reshape(states.shape[:-2])
 
 
-REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "highway": highway_reward, "intersection": intersection_reward,
-    "highway-continuous": functools.partial(highway_reward, on_road=True),
-    "intersection-continuous": functools.partial(intersection_reward, road="intersection-continuous")}
+#: the reward of a crash-free step of each base scene, from predicted rows
+REWARDS: dict[str, Callable[[np.ndarray], np.ndarray]] = {"highway": highway_reward,
+                                                           "intersection": intersection_reward}
 #: the ego's top speed of a scene (m/s: the highest target speed of its meta-actions), the unit of progress
 TOP_SPEED = {"highway": 30.0, "intersection": 9.0}
 #: highway-env's IntersectionEnv.has_arrived: on an exit lane, at least this far along it (m)
@@ -176,18 +166,16 @@ def arrived(states: np.ndarray, lanes: np.ndarray) -> np.ndarray:
 
 
 def progress(states: np.ndarray, top_speed: float, name: str | None = None) -> np.ndarray:
-    """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``: its speed.
-    With a continuous scene's ``name``, whose ego steers itself: on the highway only its forward speed
-    (vx, the road runs along x), and only on the scene's road (0 off it, as its reward), so that the
-    term cannot pay for speed off the road, nor on the highway for speed backwards or across it
+    """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``: its speed;
+    with a continuous highway scene's ``name``, whose ego steers itself, only its forward speed (vx, the
+    road runs along x), so that the term cannot pay for speed backwards or across the road. Off the road
+    it pays nothing, as the reward: :func:`driving_cost` multiplies both by the road factor
     (docs/driving-log.md section 3.8)."""
     ego = states[..., 0, :]
     s = None if name is None else scene(name)
-    if s is None or not s.continuous:
-        return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
-    if s.base == "highway":
-        return np.maximum(ego[..., 3], 0.0) / top_speed * on_highway(states)
-    return np.hypot(ego[..., 3], ego[..., 4]) / top_speed * on_road(states, s.name)
+    if s is not None and s.continuous and s.base == "highway":
+        return np.maximum(ego[..., 3], 0.0) / top_speed
+    return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
 
 
 def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0.0,
@@ -195,9 +183,14 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
     """The planner cost of a scene (module docstring); the two optional terms are off at 0, the overlap
     term (with the model's step ``dt``, s) where ``overlap``."""
     s = scene(name)
-    reward = REWARDS[s.name]
+    reward = REWARDS[s.base]
     lanes = exit_lanes(s.name) if arrival_reward else None
     top_speed = TOP_SPEED[s.base]
+    # only a continuous ego can leave the road (a meta-action's controller keeps it on a lane); highway-env
+    # pays nothing off it (``on_road_reward``), so the discrete scenes' cost leaves the factor out
+    road = None
+    if s.continuous:
+        road = on_highway if s.base == "highway" else functools.partial(on_road, name=s.name)
 
     def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
         p = np.clip(p, 0.0, 1.0)
@@ -205,6 +198,8 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
         r = reward(states)
         if progress_reward:
             r = r + progress_reward * progress(states, top_speed, s.name)
+        if road is not None:
+            r = r * road(states)
         if lanes is not None:
             now = arrived(states, lanes)
             before = np.concatenate([np.zeros_like(now[:, :1]), np.cumsum(now, axis=1)[:, :-1] > 0], axis=1)
