@@ -15,7 +15,7 @@ ends (highway-env terminates at a crash). Two optional terms, off by default
 ``progress_reward`` adds to r_t the ego's progress along its route in the step as a
 fraction of a step at the scene's top speed (the ego follows its route, its
 meta-actions set only its speed, so the progress is its predicted speed times the
-step; a continuous ego's on the highway only forward);
+step; a continuous ego's progress on the highway counts only forward);
 ``arrival_reward`` (intersection) adds a bonus at
 the first predicted step in which the ego has arrived by highway-env's rule (on an
 exit lane, 25 m or more past its start), and counts nothing after it, as the
@@ -100,8 +100,8 @@ def on_highway(states: np.ndarray, lanes: int = 3) -> np.ndarray:
 
 
 def intersection_reward(states: np.ndarray, speed_range=(7.0, 9.0)) -> np.ndarray:
-    """intersection-v0's reward of a crash-free step before arrival: the speed term (on a continuous
-    scene times whether the ego is on the road, as on the highway)."""
+    """intersection-v0's reward of a crash-free step before arrival: the speed term. On a continuous
+    scene the cost multiplies it by whether the ego is on the road (:func:`driving_cost`)."""
     ego = states[..., 0, :]
     return _lmap01(np.hypot(ego[..., 3], ego[..., 4]), *speed_range)
 
