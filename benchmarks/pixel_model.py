@@ -123,7 +123,11 @@ def main() -> None:
               f"{np.sqrt(hi):.2f}] | {rc[j - 1]:.4f} |")
     if args.against:
         other = load_pixel_model(args.against)
-        pred_other, _ = other.rollout(aligned_starts(other.infer(images, actions))[1], acts)
+        # the same image model and estimator infer the same states: only a different one infers again
+        mine, theirs = model.encoder.state_dict(), other.encoder.state_dict()
+        same = (other.ball_contacts == model.ball_contacts and mine.keys() == theirs.keys()
+                and all(mine[k].shape == theirs[k].shape and torch.equal(mine[k], theirs[k]) for k in mine))
+        pred_other, _ = other.rollout(aligned_starts(inferred if same else other.infer(images, actions))[1], acts)
         sums = np.zeros((len(groups), h))
         np.add.at(sums, group_of, squared(pred_other))
         ro = rmse(pred_other)

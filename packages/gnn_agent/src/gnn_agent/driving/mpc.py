@@ -165,15 +165,14 @@ def arrived(states: np.ndarray, lanes: np.ndarray) -> np.ndarray:
     return inside.any(-1)
 
 
-def progress(states: np.ndarray, top_speed: float, name: str | None = None) -> np.ndarray:
+def progress(states: np.ndarray, top_speed: float, forward_only: bool = False) -> np.ndarray:
     """The ego's progress along its route in a step, as a fraction of a step at ``top_speed``: its speed;
-    with a continuous highway scene's ``name``, whose ego steers itself, only its forward speed (vx, the
+    with ``forward_only`` (a continuous highway ego, which steers itself) only its forward speed (vx, the
     road runs along x), so that the term cannot pay for speed backwards or across the road. Off the road
     it pays nothing, as the reward: :func:`driving_cost` multiplies both by the road factor
     (docs/driving-log.md section 3.8)."""
     ego = states[..., 0, :]
-    s = None if name is None else scene(name)
-    if s is not None and s.continuous and s.base == "highway":
+    if forward_only:
         return np.maximum(ego[..., 3], 0.0) / top_speed
     return np.hypot(ego[..., 3], ego[..., 4]) / top_speed
 
@@ -191,13 +190,14 @@ def driving_cost(name: str, crash_cost: float = 10.0, progress_reward: float = 0
     road = None
     if s.continuous:
         road = on_highway if s.base == "highway" else functools.partial(on_road, name=s.name)
+    forward_only = s.continuous and s.base == "highway"
 
     def cost(states: np.ndarray, p: np.ndarray) -> np.ndarray:
         p = np.clip(p, 0.0, 1.0)
         alive_before = np.concatenate([np.ones_like(p[:, :1]), np.cumprod(1 - p, axis=1)[:, :-1]], axis=1)
         r = reward(states)
         if progress_reward:
-            r = r + progress_reward * progress(states, top_speed, s.name)
+            r = r + progress_reward * progress(states, top_speed, forward_only)
         if road is not None:
             r = r * road(states)
         if lanes is not None:
