@@ -155,3 +155,33 @@ def test_ppo_from_pixels_replays_the_frame_stack_of_training(tmp_path, monkeypat
     assert result.rates.shape == (2,)
     with pytest.raises(ValueError, match="unknown observation"):
         ppo.make_vec_env("avoid-discrete", 1, observation="rgb")
+
+
+def test_ppo_from_pixels_in_hard_mode_trains_on_same_coloured_frames_and_says_so(tmp_path):
+    """``ball_colors="same"`` reaches the training envs' frames, is recorded in policy.json, and
+    the evaluation refuses the policy on frames of the other colour scheme (and the reverse)."""
+    from gnn_agent.evaluation import make_policy
+
+    same = ppo.make_vec_env("avoid-discrete", 1, seed=3, observation="pixels", ball_colors="same")
+    distinct = ppo.make_vec_env("avoid-discrete", 1, seed=3, observation="pixels")
+    a, b = same.reset()[0, ..., -3:], distinct.reset()[0, ..., -3:]
+    same.close()
+    distinct.close()
+    assert a.shape == b.shape == (32, 32, 3) and not np.array_equal(a, b)  # the same start, other colours
+    assert len(np.unique(a.reshape(-1, 3), axis=0)) < len(np.unique(b.reshape(-1, 3), axis=0))
+
+    path = train_ppo("avoid-discrete", 64, tmp_path / "same", n_envs=1, eval_freq=10_000, progress=False,
+                     ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1}, observation="pixels",
+                     ball_colors="same", snapshots=(64,))
+    for exported in (path, tmp_path / "same" / "snapshot-64.json"):
+        assert json.loads(exported.read_text())["ball_colors"] == "same"
+    assert make_policy("ppo", "avoid-discrete", ppo_model=path, ball_colors="same").observation_type == "pixels"
+    with pytest.raises(ValueError, match="trained on 'same' ball colours, the evaluation renders 'distinct'"):
+        make_policy("ppo", "avoid-discrete", ppo_model=path)
+    assert main(["ppo", "eval", "--model", str(path), "--preset", "avoid-discrete", "--ball-colors", "same",
+                 "--episodes", "2", "--batch", "2", "--out", str(tmp_path / "eval"), "-q", "--no-gifs"]) == 0
+    distinct_path = train_ppo("avoid-discrete", 64, tmp_path / "distinct", n_envs=1, eval_freq=10_000,
+                              progress=False, ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+                              observation="pixels")
+    with pytest.raises(ValueError, match="trained on 'distinct' ball colours, the evaluation renders 'same'"):
+        make_policy("ppo", "avoid-discrete", ppo_model=distinct_path, ball_colors="same")

@@ -13,6 +13,7 @@ from pathlib import Path
 from billiards_env import PRESETS, get_config
 from billiards_env.arguments import ArgumentParser
 from billiards_env.policies import BALL_POLICIES
+from billiards_env.render import BALL_COLOR_SCHEMES
 
 from . import PRETRAINED, __version__
 from .extras import MissingExtraError, require
@@ -123,7 +124,7 @@ def cmd_ppo_train(args: argparse.Namespace) -> int:
     path = train_ppo(args.preset, args.timesteps, args.out, seed=args.seed, n_envs=args.envs,
                      ball_policy=args.ball_policy, eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq,
                      tensorboard=args.tensorboard, progress=not args.quiet, resume=args.resume,
-                     observation=args.observation)
+                     observation=args.observation, ball_colors=args.ball_colors)
     print(f"PPO policy: {path}")
     return 0
 
@@ -134,7 +135,8 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
     require("ppo")
     results = evaluate_policies(["ppo"], args.preset, episodes=args.episodes, seed=args.seed, batch=args.batch,
                                 ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
-                                log=None if args.quiet else print, ppo_model=args.model)
+                                log=None if args.quiet else print, ppo_model=args.model,
+                                ball_colors=args.ball_colors)
     title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, PPO {args.model}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
@@ -175,11 +177,17 @@ def _horizons(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"must be comma-separated positive ints, got {text!r}") from None
 
 
+def _ball_colors(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--ball-colors", default="distinct", choices=BALL_COLOR_SCHEMES,
+                        help="colours of the pixel observations ('same': hard mode, every other ball alike)")
+
+
 def _episode_options(parser: argparse.ArgumentParser, out: str) -> None:
     """The env, batching, seeding and output options shared by `evaluate` and `ppo eval`."""
     parser.add_argument("--preset", default="avoid-continuous", choices=sorted(PRESETS), help="env preset")
     parser.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES),
                         help="script of the other balls")
+    _ball_colors(parser)
     from .evaluation import EPISODES
 
     parser.add_argument("--episodes", type=positive_int, default=EPISODES,
@@ -242,8 +250,6 @@ def _add_evaluate(sub) -> None:
     ev.add_argument("--ppo-model", help="policy.json of a PPO run (needed by --policy ppo; default: none)")
     ev.add_argument("--pixel-model", help="pixel model of --policy pixel-mpc: a run directory of `train --model pixel` "
                     "or a shipped model's name (default: the one shipped for --preset)")
-    ev.add_argument("--ball-colors", default="distinct", choices=["distinct", "same"],
-                    help="colours of the pixel observations ('same': hard mode)")
     _episode_options(ev, "reports/evaluate")
     ev.set_defaults(func=cmd_evaluate)
 
@@ -260,6 +266,7 @@ def _add_ppo(sub) -> None:
     pt.add_argument("--observation", default="state", choices=OBSERVATIONS,
                     help="what PPO sees: ball states (MlpPolicy) or the 32x32 frames, 4 stacked (CnnPolicy, SmallCNN)")
     pt.add_argument("--ball-policy", default="passive", choices=sorted(BALL_POLICIES), help="script of the other balls")
+    _ball_colors(pt)
     pt.add_argument("--eval-freq", type=positive_int, default=10_000, help="env steps between evaluations")
     pt.add_argument("--checkpoint-freq", type=positive_int, default=50_000, help="env steps between SB3 checkpoints")
     pt.add_argument("--seed", type=nonnegative_int, default=0, help="seed of PPO and the environments")

@@ -237,7 +237,12 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
 
         if not ppo_model:
             raise ValueError("--policy ppo needs --ppo-model (a policy.json written by `gnn-agent ppo train`)")
-        return PPOPolicy(ppo_model)
+        policy = PPOPolicy(ppo_model)
+        trained_on = policy.meta.get("ball_colors", "distinct")
+        if policy.observation_type == "pixels" and trained_on != ball_colors:
+            raise ValueError(f"PPO policy {ppo_model} was trained on {trained_on!r} ball colours, the evaluation "
+                             f"renders {ball_colors!r} (--ball-colors)")
+        return policy
     if planner not in PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; choose from {list(PLANNERS)}")
     config = planner_config if planner_config is not None else PLANNERS[planner]()

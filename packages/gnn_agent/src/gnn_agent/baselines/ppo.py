@@ -52,13 +52,14 @@ PPO_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
-def _env_factory(preset: str, seed: int, ball_policy: str, observation: str = "state"):
+def _env_factory(preset: str, seed: int, ball_policy: str, observation: str = "state", ball_colors: str = "distinct"):
     def make():
         from stable_baselines3.common.monitor import Monitor
 
         import billiards_env  # noqa: F401  (registers the ids in a subprocess)
 
-        env = gym.make(PRESET_IDS[preset], ball_policy=ball_policy, observation_type=observation)
+        env = gym.make(PRESET_IDS[preset], ball_policy=ball_policy, observation_type=observation,
+                       ball_colors=ball_colors)
         env = Monitor(gym.wrappers.FlattenObservation(env) if observation == "state" else env)
         env.reset(seed=seed)
         env.action_space.seed(seed)
@@ -67,14 +68,15 @@ def _env_factory(preset: str, seed: int, ball_policy: str, observation: str = "s
     return make
 
 
-def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str = "passive", observation: str = "state"):
+def make_vec_env(preset: str, n_envs: int = 2, seed: int = 0, ball_policy: str = "passive", observation: str = "state",
+                 ball_colors: str = "distinct"):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if preset not in PRESET_IDS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESET_IDS)}")
     if observation not in OBSERVATIONS:
         raise ValueError(f"unknown observation {observation!r}; choose one of {list(OBSERVATIONS)}")
-    fns = [_env_factory(preset, seed + i, ball_policy, observation) for i in range(n_envs)]
+    fns = [_env_factory(preset, seed + i, ball_policy, observation, ball_colors) for i in range(n_envs)]
     venv = SubprocVecEnv(fns, start_method="spawn") if n_envs > 1 else DummyVecEnv(fns)
     if observation == "pixels":
         from stable_baselines3.common.vec_env import VecFrameStack
@@ -97,7 +99,7 @@ class _Clock:
 
 
 def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock, eval_env, *, observation: str,
-               n_envs: int,
+               ball_colors: str, n_envs: int,
                eval_freq: int, eval_episodes: int, checkpoint_freq: int, progress: bool, snapshots) -> list:
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
@@ -132,7 +134,7 @@ def _callbacks(out: Path, preset: str, timesteps: int, start: int, clock: _Clock
         def _export_due(self) -> None:
             while self.todo and self.num_timesteps >= self.todo[0]:
                 export_policy(self.model, out / f"snapshot-{self.todo[0]}", preset=preset, observation=observation,
-                              timesteps=int(self.num_timesteps), train_seconds=clock.seconds())
+                              ball_colors=ball_colors, timesteps=int(self.num_timesteps), train_seconds=clock.seconds())
                 self.todo.pop(0)
 
         def _on_rollout_start(self) -> None:
@@ -209,6 +211,7 @@ def train_ppo(
     snapshots: list[int] | tuple[int, ...] = (),
     resume: bool = False,
     observation: str = "state",
+    ball_colors: str = "distinct",
 ) -> Path:
     """Train PPO for ``timesteps`` env steps; returns the exported policy's JSON path.
 
@@ -222,19 +225,23 @@ def train_ppo(
     led to the policy: it travels in the SB3 zips as the model attribute ``train_seconds``.
     ``observation``: ``"state"`` or ``"pixels"`` (:data:`OBSERVATIONS`); a resumed run keeps
     the observation of its checkpoint (SB3 refuses an env whose spaces differ).
+    ``ball_colors``: how the frames draw the other balls (``"same"``: hard mode, the render
+    option of the Gymnasium view); it is recorded in the policy's JSON, and the evaluation refuses
+    a pixel policy on frames of other colours.
     """
     if timesteps < 1 or n_envs < 1:
         raise ValueError("timesteps and n_envs must be >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    venv = make_vec_env(preset, n_envs, seed, ball_policy, observation)
+    venv = make_vec_env(preset, n_envs, seed, ball_policy, observation, ball_colors)
     from ..evaluation import EVAL_SEED_OFFSET
 
-    eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy, observation)
+    eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy, observation, ball_colors)
     model, before = _load_or_create(out, venv, seed=seed, resume=resume, tensorboard=tensorboard, progress=progress,
                                     ppo_kwargs=ppo_kwargs, observation=observation)
     start, clock = int(model.num_timesteps), _Clock(before)
-    callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, observation=observation, n_envs=n_envs,
+    callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, observation=observation,
+                           ball_colors=ball_colors, n_envs=n_envs,
                            eval_freq=eval_freq,
                            eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq, progress=progress,
                            snapshots=snapshots)
@@ -257,7 +264,7 @@ def train_ppo(
     model.save(out / "final")
     (out / "interrupted.zip").unlink(missing_ok=True)  # superseded: --resume must not go back to it
     return export_policy(model, out / "policy", preset=preset, timesteps=int(model.num_timesteps),
-                         train_seconds=model.train_seconds, observation=observation)
+                         train_seconds=model.train_seconds, observation=observation, ball_colors=ball_colors)
 
 
 def latest_checkpoint(out: str | os.PathLike) -> Path | None:
