@@ -58,8 +58,11 @@ def _env_factory(preset: str, seed: int, ball_policy: str, observation: str = "s
 
         import billiards_env  # noqa: F401  (registers the ids in a subprocess)
 
-        env = gym.make(PRESET_IDS[preset], ball_policy=ball_policy, observation_type=observation,
-                       ball_colors=ball_colors)
+        with warnings.catch_warnings():
+            # v0 (STOVE's contact rule, as the paper's datasets) on purpose: not the v1 that Gymnasium suggests
+            warnings.filterwarnings("ignore", message=".*is out of date", category=DeprecationWarning)
+            env = gym.make(PRESET_IDS[preset], ball_policy=ball_policy, observation_type=observation,
+                           ball_colors=ball_colors)
         env = Monitor(gym.wrappers.FlattenObservation(env) if observation == "state" else env)
         env.reset(seed=seed)
         env.action_space.seed(seed)
