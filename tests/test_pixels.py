@@ -783,7 +783,7 @@ def test_windowed_softmax_picks_one_of_two_identical_peaks():
 
 def test_exported_pixel_model_predicts_as_its_run(tmp_path, capsys):
     from gnn_agent.cli import main
-    from gnn_agent.evaluation import make_policy
+    from gnn_agent.evaluation import make_policy, run_episodes
     from gnn_agent.models.pixel import load_pixel_model
     from gnn_agent.training.pixel_trainer import load_frames
 
@@ -799,8 +799,10 @@ def test_exported_pixel_model_predicts_as_its_run(tmp_path, capsys):
     a = run.rollout(states[2:3], frames.actions[:1, 3:8])
     b = shipped.rollout(states[2:3], frames.actions[:1, 3:8])
     np.testing.assert_array_equal(a[0], b[0])
-    with pytest.raises(ValueError, match="trained on 'distinct' ball colours"):
-        make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny", ball_colors="same")
+    policy = make_policy("pixel-mpc", "avoid-discrete", pixel_model=tmp_path / "ship" / "tiny")
+    assert policy.ball_colors == "distinct"
+    with pytest.raises(ValueError, match="trained on 'distinct' ball colours, the evaluation renders 'same'"):
+        run_episodes(policy, "avoid-discrete", 1, steps=1, ball_colors="same")
     # a new GNN stage on the exported image model, copied in as perception/last.json (which has no
     # metrics.csv beside it): the image model is reused as it is, and the run finishes
     import shutil

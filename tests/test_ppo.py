@@ -157,9 +157,10 @@ def test_ppo_from_pixels_replays_the_frame_stack_of_training(tmp_path, monkeypat
         ppo.make_vec_env("avoid-discrete", 1, observation="rgb")
 
 
-def test_ppo_from_pixels_in_hard_mode_trains_on_same_coloured_frames_and_says_so(tmp_path):
-    """``ball_colors="same"`` reaches the training envs' frames, is recorded in policy.json, and
-    the evaluation refuses the policy on frames of the other colour scheme (and the reverse)."""
+def test_ppo_from_pixels_in_hard_mode_trains_on_same_coloured_frames_and_says_so(tmp_path, monkeypatch):
+    """``ppo train --ball-colors same`` builds its training and evaluation envs with hard mode's
+    frames, records the colours in policy.json and the snapshots, resumes only with the same
+    colours, and the evaluation refuses the policy on frames of the other scheme (and the reverse)."""
     from gnn_agent.evaluation import make_policy
 
     same = ppo.make_vec_env("avoid-discrete", 1, seed=3, observation="pixels", ball_colors="same")
@@ -170,18 +171,37 @@ def test_ppo_from_pixels_in_hard_mode_trains_on_same_coloured_frames_and_says_so
     assert a.shape == b.shape == (32, 32, 3) and not np.array_equal(a, b)  # the same start, other colours
     assert len(np.unique(a.reshape(-1, 3), axis=0)) < len(np.unique(b.reshape(-1, 3), axis=0))
 
-    path = train_ppo("avoid-discrete", 64, tmp_path / "same", n_envs=1, eval_freq=10_000, progress=False,
-                     ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1}, observation="pixels",
-                     ball_colors="same", snapshots=(64,))
-    for exported in (path, tmp_path / "same" / "snapshot-64.json"):
-        assert json.loads(exported.read_text())["ball_colors"] == "same"
-    assert make_policy("ppo", "avoid-discrete", ppo_model=path, ball_colors="same").observation_type == "pixels"
+    built, make = [], ppo.make_vec_env
+
+    def spy(*args, **kwargs):
+        built.append(args[5] if len(args) > 5 else kwargs.get("ball_colors"))
+        return make(*args, **kwargs)
+
+    monkeypatch.setattr(ppo, "make_vec_env", spy)
+    monkeypatch.setitem(ppo.PPO_DEFAULTS, "pixels", {**ppo.PPO_DEFAULTS["pixels"], "n_steps": 64, "batch_size": 32,
+                                                      "n_epochs": 1})
+    run = tmp_path / "same"
+    assert main(["ppo", "train", "--preset", "avoid-discrete", "--observation", "pixels", "--ball-colors", "same",
+                 "--timesteps", "64", "--envs", "1", "--out", str(run), "-q"]) == 0
+    assert built == ["same", "same"]  # the training and the evaluation envs
+    path = run / "policy.json"
+    assert json.loads(path.read_text())["ball_colors"] == "same"
+    with pytest.raises(ValueError, match="trained on 'same' ball colours; resume it with --ball-colors same"):
+        train_ppo("avoid-discrete", 128, run, n_envs=1, progress=False, observation="pixels", resume=True)
+    snap = train_ppo("avoid-discrete", 128, tmp_path / "snap", n_envs=1, eval_freq=10_000, progress=False,
+                     observation="pixels", ball_colors="same", snapshots=(64,))
+    assert json.loads((tmp_path / "snap" / "snapshot-64.json").read_text())["ball_colors"] == "same"
+    policy = make_policy("ppo", "avoid-discrete", ppo_model=snap, ball_colors="same")
+    assert policy.ball_colors == "same"
+    assert run_episodes(policy, "avoid-discrete", 1, steps=2).rates.shape == (1,)  # its own colours by default
     with pytest.raises(ValueError, match="trained on 'same' ball colours, the evaluation renders 'distinct'"):
-        make_policy("ppo", "avoid-discrete", ppo_model=path)
+        run_episodes(policy, "avoid-discrete", 1, steps=2, ball_colors="distinct")
     assert main(["ppo", "eval", "--model", str(path), "--preset", "avoid-discrete", "--ball-colors", "same",
                  "--episodes", "2", "--batch", "2", "--out", str(tmp_path / "eval"), "-q", "--no-gifs"]) == 0
+    assert "(same colours)" in (tmp_path / "eval" / "table.md").read_text()
+    assert main(["ppo", "eval", "--model", str(path), "--preset", "avoid-discrete", "--episodes", "1",
+                 "--out", str(tmp_path / "eval2"), "-q", "--no-gifs"]) == 2  # distinct frames: refused
     distinct_path = train_ppo("avoid-discrete", 64, tmp_path / "distinct", n_envs=1, eval_freq=10_000,
-                              progress=False, ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1},
-                              observation="pixels")
+                              progress=False, observation="pixels")
     with pytest.raises(ValueError, match="trained on 'distinct' ball colours, the evaluation renders 'same'"):
-        make_policy("ppo", "avoid-discrete", ppo_model=distinct_path, ball_colors="same")
+        run_episodes(PPOPolicy(distinct_path), "avoid-discrete", 1, steps=2, ball_colors="same")

@@ -112,7 +112,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
         log=None if args.quiet else print, planner=args.planner, planner_config=from_args(PLANNERS[args.planner], args),
         model=args.model, ppo_model=args.ppo_model, pixel_model=args.pixel_model, ball_colors=args.ball_colors)
-    title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
+    title = f"{args.preset}, balls {args.ball_policy} ({args.ball_colors} colours), {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
 
@@ -137,7 +137,7 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
                                 ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
                                 log=None if args.quiet else print, ppo_model=args.model,
                                 ball_colors=args.ball_colors)
-    title = f"{args.preset}, balls {args.ball_policy}, {args.episodes} episodes, seed {args.seed}, PPO {args.model}"
+    title = f"{args.preset}, balls {args.ball_policy} ({args.ball_colors} colours), {args.episodes} episodes, seed {args.seed}, PPO {args.model}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
 

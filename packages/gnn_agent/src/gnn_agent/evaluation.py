@@ -90,16 +90,23 @@ def run_episodes(
     label: str | None = None,
     progress: Callable[[int], None] | None = None,
     observation_type: str | None = None,
-    ball_colors: str = "distinct",
+    ball_colors: str | None = None,
 ) -> EvalResult:
     """Episode e uses ``reset(seed=seed + e)``; ``record`` keeps the video frames of episode 0
     (:func:`billiards_env.render.video_frames`, labelled ``label``, by default the method, the
     horizon and the seed). Batches of ``batch`` episodes run in lockstep; ``progress`` is called after every
     lockstep step with the number of env steps it took (the batch's size). ``observation_type`` and
     ``ball_colors`` go to the envs; by default the observation is the policy's ``observation_type``
-    attribute (pixel policies have one), else states."""
+    attribute (pixel policies have one), else states, and the colours the policy's ``ball_colors``
+    (a pixel policy's training frames), else distinct; a pixel policy is refused on other colours."""
     if observation_type is None:
         observation_type = getattr(policy, "observation_type", "state")
+    trained_on = getattr(policy, "ball_colors", None)
+    if ball_colors is None:
+        ball_colors = trained_on or "distinct"
+    elif trained_on is not None and observation_type == "pixels" and trained_on != ball_colors:
+        raise ValueError(f"{type(policy).__name__} was trained on {trained_on!r} ball colours, the evaluation "
+                         f"renders {ball_colors!r} (--ball-colors)")
     envs = [BilliardsEnv(preset, ball_policy=ball_policy, observation_type=observation_type, ball_colors=ball_colors)
             for _ in range(min(batch, episodes))]
     rates: list[float] = []
@@ -237,12 +244,7 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
 
         if not ppo_model:
             raise ValueError("--policy ppo needs --ppo-model (a policy.json written by `gnn-agent ppo train`)")
-        policy = PPOPolicy(ppo_model)
-        trained_on = policy.meta.get("ball_colors", "distinct")
-        if policy.observation_type == "pixels" and trained_on != ball_colors:
-            raise ValueError(f"PPO policy {ppo_model} was trained on {trained_on!r} ball colours, the evaluation "
-                             f"renders {ball_colors!r} (--ball-colors)")
-        return policy
+        return PPOPolicy(ppo_model)
     if planner not in PLANNERS:
         raise ValueError(f"unknown planner {planner!r}; choose from {list(PLANNERS)}")
     config = planner_config if planner_config is not None else PLANNERS[planner]()
@@ -255,9 +257,6 @@ def make_policy(name: str, preset: str, horizon: int = 10, *, seed: int = 0, bal
         world = load_pixel_model(pixel_model)
         if world.config.action_mode != get_config(preset).action_mode:
             raise ValueError(f"pixel model {pixel_model} has {world.config.action_mode} actions, preset {preset} not")
-        if world.ball_colors != ball_colors:
-            raise ValueError(f"pixel model {pixel_model} was trained on {world.ball_colors!r} ball colours, the "
-                             f"evaluation renders {ball_colors!r} (--ball-colors)")
         return PixelMPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))
     world = SimulatorModel(preset, ball_policy=ball_policy, seed=seed) if name == "gt-mpc" else gnn_model(preset, model)
     return MPCPolicy(world, planner, seed=seed, **dataclasses.asdict(config))

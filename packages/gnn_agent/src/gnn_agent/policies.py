@@ -77,6 +77,11 @@ class PixelMPCPolicy(MPCPolicy):
         self.last_states: np.ndarray | None = None
         self.last_actions: np.ndarray | None = None  # (K, A) in the model's format: what led to the next frame
 
+    @property
+    def ball_colors(self) -> str:
+        """The colours of the frames the model was trained on (the evaluation renders these)."""
+        return self.model.ball_colors
+
     def reset(self) -> None:
         super().reset()
         self.tracker.reset()

@@ -28,6 +28,7 @@ from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
 from billiards_env import GYM_IDS
+from billiards_env.render import BALL_COLOR_SCHEMES
 
 from ..storage import remove_stale_blobs, sha256_bytes, write_blob, write_json
 from ..training.checkpoint import CheckpointError
@@ -180,8 +181,10 @@ def _quiet(model):
 
 
 def _load_or_create(out: Path, venv, *, seed: int, resume: bool, tensorboard: bool, progress: bool,
-                    ppo_kwargs: dict[str, Any] | None, observation: str = "state"):
-    """-> (model, seconds of training it carries): the newest checkpoint with ``resume``, else a new PPO."""
+                    ppo_kwargs: dict[str, Any] | None, observation: str = "state", ball_colors: str = "distinct"):
+    """-> (model, seconds of training it carries): the newest checkpoint with ``resume``, else a new PPO.
+    The model carries ``ball_colors`` in its zips, and a resume with other colours is refused (both
+    schemes' frames have the same space, so SB3 would take them)."""
     from stable_baselines3 import PPO
 
     log_dir = str(out / "tensorboard") if tensorboard else None
@@ -190,8 +193,15 @@ def _load_or_create(out: Path, venv, *, seed: int, resume: bool, tensorboard: bo
         name, policy_kwargs = _policy(observation)
         kwargs = {**PPO_DEFAULTS[observation], **(ppo_kwargs or {})}
         kwargs["policy_kwargs"] = {**policy_kwargs, **kwargs.get("policy_kwargs", {})}
-        return _quiet(PPO(name, venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs)), 0.0
+        model = _quiet(PPO(name, venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs))
+        model.ball_colors = ball_colors
+        return model, 0.0
     model = PPO.load(latest, env=venv, device="cpu", tensorboard_log=log_dir)
+    trained_on = getattr(model, "ball_colors", None)  # None: a zip from before the colours were kept
+    if trained_on not in (None, ball_colors):
+        raise ValueError(f"{latest} was trained on {trained_on!r} ball colours; resume it with "
+                         f"--ball-colors {trained_on}")
+    model.ball_colors = ball_colors
     if progress:
         print(f"resuming {latest} at step {model.num_timesteps:,}")
     return _quiet(model), float(getattr(model, "train_seconds", 0.0))
@@ -241,7 +251,7 @@ def train_ppo(
 
     eval_env = make_vec_env(preset, 1, seed + EVAL_SEED_OFFSET, ball_policy, observation, ball_colors)
     model, before = _load_or_create(out, venv, seed=seed, resume=resume, tensorboard=tensorboard, progress=progress,
-                                    ppo_kwargs=ppo_kwargs, observation=observation)
+                                    ppo_kwargs=ppo_kwargs, observation=observation, ball_colors=ball_colors)
     start, clock = int(model.num_timesteps), _Clock(before)
     callbacks = _callbacks(out, preset, timesteps, start, clock, eval_env, observation=observation,
                            ball_colors=ball_colors, n_envs=n_envs,
@@ -337,6 +347,9 @@ def read_policy_meta(path: str | os.PathLike) -> dict[str, Any]:
     if meta["observation"] not in OBSERVATIONS:
         raise bad("observation", f"one of {list(OBSERVATIONS)}")
     meta.setdefault("frame_stack", 1)
+    meta.setdefault("ball_colors", "distinct")  # policies exported before hard mode's PPO
+    if meta["ball_colors"] not in BALL_COLOR_SCHEMES:
+        raise bad("ball_colors", f"one of {list(BALL_COLOR_SCHEMES)}")
     if not count(meta["frame_stack"]):
         raise bad("frame_stack", "a positive int")
     shape = meta["obs_shape"]
@@ -406,6 +419,8 @@ class PPOPolicy:
             raise CheckpointError(f"{path}: weights do not fit the policy config ({exc})") from None
         self.policy.set_training_mode(False)
         self.meta = meta
+        #: the colours of the frames a pixel policy was trained on (None for states)
+        self.ball_colors = meta["ball_colors"] if self.observation_type == "pixels" else None
         self.frames: np.ndarray | None = None  # (K, H, W, 3 * frame_stack), newest frame last
 
     def reset(self) -> None:
