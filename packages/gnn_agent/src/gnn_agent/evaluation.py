@@ -104,7 +104,7 @@ def run_episodes(
     trained_on = getattr(policy, "ball_colors", None)
     if ball_colors is None:
         ball_colors = trained_on or "distinct"
-    elif trained_on is not None and observation_type == "pixels" and trained_on != ball_colors:
+    elif trained_on not in (None, ball_colors):  # only pixel policies carry their colours
         raise ValueError(f"{type(policy).__name__} was trained on {trained_on!r} ball colours, the evaluation "
                          f"renders {ball_colors!r} (--ball-colors)")
     envs = [BilliardsEnv(preset, ball_policy=ball_policy, observation_type=observation_type, ball_colors=ball_colors)

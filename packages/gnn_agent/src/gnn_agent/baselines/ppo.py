@@ -193,17 +193,16 @@ def _load_or_create(out: Path, venv, *, seed: int, resume: bool, tensorboard: bo
         name, policy_kwargs = _policy(observation)
         kwargs = {**PPO_DEFAULTS[observation], **(ppo_kwargs or {})}
         kwargs["policy_kwargs"] = {**policy_kwargs, **kwargs.get("policy_kwargs", {})}
-        model = _quiet(PPO(name, venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs))
-        model.ball_colors = ball_colors
-        return model, 0.0
-    model = PPO.load(latest, env=venv, device="cpu", tensorboard_log=log_dir)
-    trained_on = getattr(model, "ball_colors", None)  # None: a zip from before the colours were kept
-    if trained_on not in (None, ball_colors):
-        raise ValueError(f"{latest} was trained on {trained_on!r} ball colours; resume it with "
-                         f"--ball-colors {trained_on}")
+        model = PPO(name, venv, seed=seed, verbose=0, tensorboard_log=log_dir, **kwargs)
+    else:
+        model = PPO.load(latest, env=venv, device="cpu", tensorboard_log=log_dir)
+        trained_on = getattr(model, "ball_colors", None)  # None: a zip from before the colours were kept
+        if trained_on not in (None, ball_colors):
+            raise ValueError(f"{latest} was trained on {trained_on!r} ball colours; resume it with "
+                             f"--ball-colors {trained_on}")
+        if progress:
+            print(f"resuming {latest} at step {model.num_timesteps:,}")
     model.ball_colors = ball_colors
-    if progress:
-        print(f"resuming {latest} at step {model.num_timesteps:,}")
     return _quiet(model), float(getattr(model, "train_seconds", 0.0))
 
 
