@@ -386,13 +386,13 @@ def _tiny_data(tmp_path):
 
 
 def _train_tiny(data, out, gifs=0, device="cpu", joint_rounds=0, resume=False, log=lambda s: None,
-                ball_contacts=False):
+                ball_contacts=False, epochs=1, joint_first_epochs=None):
     from gnn_agent.training import TrainConfig
     from gnn_agent.training.pixel_trainer import PixelConfig, train_pixel
 
     cfg = PixelConfig(perception_steps=4, perception_batch=4, eval_every=2, eval_sequences=2, channels=4,
-                      joint_rounds=joint_rounds, ball_contacts=ball_contacts)
-    dyn = TrainConfig(epochs=1, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1, device=device)
+                      joint_rounds=joint_rounds, ball_contacts=ball_contacts, joint_first_epochs=joint_first_epochs)
+    dyn = TrainConfig(epochs=epochs, steps_per_epoch=3, batch_size=8, hidden=8, eval_windows=8, threads=1, device=device)
     return train_pixel(data, out, cfg, dyn, progress=False, gifs=gifs, resume=resume, log=log)
 
 
@@ -578,6 +578,20 @@ def test_joint_smoothing_pulls_noisy_estimates_onto_the_dynamics():
     torch.testing.assert_close(chunked.seq, converged.seq, atol=5e-3, rtol=0)
     kept, _ = smooth_states(net, windows, position_gain=0.9999, velocity_gain=0.9999, chunk=6)
     assert float((kept.seq - noisy).abs().max()) < 2e-3
+
+
+def test_joint_first_epochs_shortens_only_the_stage_that_the_first_round_smooths_under(tmp_path):
+    """With --joint-first-epochs 1 and --epochs 2, the stage before the round trains 1 epoch and
+    the round's own stage 2; without joint rounds the option leaves the one stage at --epochs."""
+    from gnn_agent.training.checkpoint import load_run
+
+    data = _tiny_data(tmp_path / "data")
+    _train_tiny(data, tmp_path / "joint", joint_rounds=1, epochs=2, joint_first_epochs=1)
+    steps = {d: load_run(tmp_path / "joint" / d)[1]["state"]["global_step"] for d in ("dynamics", "joint-1/dynamics")}
+    assert steps == {"dynamics": 3, "joint-1/dynamics": 6}
+    _train_tiny(data, tmp_path / "plain", epochs=2, joint_first_epochs=1)
+    assert load_run(tmp_path / "plain" / "dynamics")[1]["state"]["global_step"] == 6
+    assert not (tmp_path / "plain" / "joint-1").exists()
 
 
 def test_joint_rounds_train_the_gnn_again_on_their_states_and_resume(tmp_path, monkeypatch):

@@ -92,6 +92,10 @@ class PixelConfig:
                                         "prediction in the joint objective, as a fusion gain g (the estimate's "
                                         "variance is the dynamics' times (1 - g) / g)", open_unit_float)
     joint_velocity_gain: float = option(0.5, "the same for the velocities", open_unit_float)
+    joint_first_epochs: int | None = option(None, "epochs of the GNN stage that the first joint round smooths "
+                                            "under, when --joint-rounds is above 0 (that stage only serves the "
+                                            "round; every round's own stage trains --epochs; default: --epochs)",
+                                            positive_int)
     ball_contacts: bool = option(BALL_CONTACTS, "estimate the other balls' velocities after a contact inside a "
                                  "step (with another ball or the ego) from the contact's physics weighed against the "
                                  "frames, where the frames' difference blends the velocities before and after it (the "
@@ -441,15 +445,18 @@ def train_pixel(data_dir: str | os.PathLike, out_dir: str | os.PathLike, cfg: Pi
     log(f"inferred the states of {train.images.shape[0] + test.images.shape[0]} sequences "
         f"({time.perf_counter() - t0:.0f} s)")
 
-    def stage(windows: Windows, dyn_dir: str, label: str) -> dict[str, Any]:
+    def stage(windows: Windows, dyn_dir: str, label: str, config: TrainConfig = dynamics) -> dict[str, Any]:
         # the index first: the model loads from the dynamics' checkpoints while it trains and after a stop
         write_json(out / "pixel.json", {"format": PIXEL_FORMAT, "format_version": PIXEL_VERSION,
                                         "perception": "perception/last.json", "dynamics": dyn_dir,
                                         "ball_colors": train.ball_colors, "ball_contacts": cfg.ball_contacts})
-        return train_windows(windows, test_w, out / dyn_dir, dynamics, data_label=f"{data} ({label})",
+        return train_windows(windows, test_w, out / dyn_dir, config, data_label=f"{data} ({label})",
                              resume=resume, progress=progress, gifs=gifs, log=log)
 
-    result, dyn_dir, joint = stage(train_w, "dynamics", "inferred states"), "dynamics", []
+    first = dynamics
+    if cfg.joint_rounds and cfg.joint_first_epochs is not None:
+        first = dataclasses.replace(dynamics, epochs=cfg.joint_first_epochs)
+    result, dyn_dir, joint = stage(train_w, "dynamics", "inferred states", first), "dynamics", []
     for k in range(1, cfg.joint_rounds + 1):
         if result["interrupted"]:
             break
