@@ -53,7 +53,8 @@ pretrained: $(STAMP)
 # state GNN's), batch 256, 40 x 1000 steps: discrete with the four-step loss (the tenth session's
 # stages), continuous with a four-step loss whose rollout is fused with the inferred states (positions 0.9,
 # velocities 0.5; the eleventh session's). Each image model is its 200-sequence
-# run's (that run's GNN stage is not used). Discrete: the image model without the window (its run
+# run's (that run's GNN stage is not used). Hard mode (since the twenty-ninth session): its GNN trains on the
+# states of one round of the joint objective, smoothed under a first GNN stage of 10 epochs. Discrete: the image model without the window (its run
 # predates it); continuous: seed 1 (seed 0 left one slot on no ball).
 # --starts 1: the shipped image models predate the starts (one run of --seed each).
 pretrained-pixel: $(STAMP)
@@ -73,9 +74,12 @@ pretrained-pixel: $(STAMP)
 	  --starts 1 --perception-steps 500 --eval-every 250 --epochs 1 --steps-per-epoch 1 --eval-windows 500 --seed 1 --threads 1 -q
 	for p in avoid-continuous avoid-discrete avoid-discrete-same; do \
 	  mkdir -p runs/pixel-$$p && cp -r runs/pixel-$$p-200/perception runs/pixel-$$p/; done
-	for p in avoid-discrete avoid-discrete-same; do \
-	  $(VENV)/bin/gnn-agent train --model pixel --data data/$$p-pixels-1000 --out runs/pixel-$$p \
-	    --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q; done
+	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-pixels-1000 --out runs/pixel-avoid-discrete \
+	  --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q
+	# hard mode: one round of the joint objective, under a GNN stage of 10 epochs (docs/pixels.md, "Joint objective")
+	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-discrete-same-pixels-1000 --out runs/pixel-avoid-discrete-same \
+	  --resume --epochs 40 --steps-per-epoch 1000 --batch-size 256 --eval-windows 500 --threads 1 -q \
+	  --joint-rounds 1 --joint-first-epochs 10
 	$(VENV)/bin/gnn-agent train --model pixel --data data/avoid-continuous-pixels-1000 --out runs/pixel-avoid-continuous \
 	  --resume --epochs 40 --steps-per-epoch 1000 --rollout 4 --fuse-positions 0.9 --fuse-velocities 0.5 \
 	  --batch-size 256 --eval-windows 500 --seed 1 --threads 1 --ball-contacts -q
