@@ -112,7 +112,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
         log=None if args.quiet else print, planner=args.planner, planner_config=from_args(PLANNERS[args.planner], args),
         model=args.model, ppo_model=args.ppo_model, pixel_model=args.pixel_model, ball_colors=args.ball_colors)
-    title = f"{args.preset}, balls {args.ball_policy} ({args.ball_colors} colours), {args.episodes} episodes, seed {args.seed}, planner {args.planner}"
+    title = f"{_episodes_title(args)}, planner {args.planner}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
 
@@ -137,7 +137,7 @@ def cmd_ppo_eval(args: argparse.Namespace) -> int:
                                 ball_policy=args.ball_policy, gifs=not args.no_gifs, progress=not args.quiet,
                                 log=None if args.quiet else print, ppo_model=args.model,
                                 ball_colors=args.ball_colors)
-    title = f"{args.preset}, balls {args.ball_policy} ({args.ball_colors} colours), {args.episodes} episodes, seed {args.seed}, PPO {args.model}"
+    title = f"{_episodes_title(args)}, PPO {args.model}"
     print(f"report: {write_report(results, args.out, title)}")
     return 0
 
@@ -175,6 +175,11 @@ def _horizons(text: str) -> list[int]:
         return [positive_int(h) for h in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be comma-separated positive ints, got {text!r}") from None
+
+
+def _episodes_title(args: argparse.Namespace) -> str:
+    """The head of an evaluation report's title: what the episodes were played on."""
+    return f"{args.preset}, balls {args.ball_policy} ({args.ball_colors} colours), {args.episodes} episodes, seed {args.seed}"
 
 
 def _ball_colors(parser: argparse.ArgumentParser) -> None:
